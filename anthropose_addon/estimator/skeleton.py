@@ -1,0 +1,394 @@
+"""The stick model (SM) of Barron & Kakadiaris 2001, §3.2, Tables 1 and 2.
+
+This module is the one definition of the skeleton: every other part of
+Anthropose (statistics, solver, Blender rig, evaluation harness) reads its
+sites, segments, joints and degrees of freedom from here.
+
+Conventions
+-----------
+Body frame (the subject's coordinate system, origin at the waist joint ``wt``):
+    x points to the subject's **left**, y **up**, z **forward** (anterior).
+    It is right-handed (left x up = forward).
+
+Camera frame (used by the estimate):
+    x right, y up, z toward the camera.  A subject who faces the camera with
+    the identity global rotation therefore has its left side on the image's
+    right, as in a photo of a person facing you.
+
+Rest pose (all joint angles zero):
+    the anatomical position: standing upright, arms hanging at the sides with
+    the palms forward, feet pointing forward.  Every segment frame is then
+    aligned with the body frame, and each segment points along its fixed rest
+    direction ``REST_DIRECTION`` (a unit vector in that frame).  Joint limits
+    from the clinical literature are measured from this posture, so the
+    angles are zero where the goniometer reads zero.
+
+Joint rotations:
+    a joint rotates its child segment relative to its parent segment's frame.
+    With the DOFs of a joint listed in order ``(d1, d2, d3)``,
+    ``R_joint = R(a1, θ1) @ R(a2, θ2) @ R(a3, θ3)`` (intrinsic rotations; the
+    order follows Table 2 read left to right) and the child frame is
+    ``R_child = R_parent @ R_joint``.  Each DOF's axis ``a`` is a body axis
+    with a sign chosen so that a **positive angle is the named anatomical
+    motion on both sides** (flexion, abduction, external rotation, ...): the
+    right side's axes are the left side's mirrored through the sagittal plane,
+    which is what Table 2's ``R-x``/``R-z`` entries express.
+
+Table 2's axes and ours:
+    the paper's local frames put z along each segment (its ``Tz`` is the
+    length DOF), y medio-lateral (knee and elbow flexion are ``R-y``/``Ry``)
+    and x antero-posterior.  We keep Table 2's DOF counts and orders and map
+    paper (x, y, z) to (antero-posterior, medio-lateral, long axis).  Table 2
+    prints ``Tz*Ry*Rz*x`` for ``sp``; Table 6 gives ``sp`` three angles, so we
+    read it as ``Tz*Ry*Rz*Rx``, the same order as ``wt``.  For the ankle
+    (``Tx*Rz*Rx*Ry``) the foot's long axis is horizontal; we use the parent
+    (shank) frame's axes: axial (vertical), antero-posterior, medio-lateral.
+
+Sites:
+    the 23 landmarks of §3.2 plus two points that end segments but are not
+    landmarks in the paper: ``vx`` (vertex, the top of the head, where ``HD``
+    ends; LSP and COCO-style annotations call it "head top") and ``pv`` (the
+    pelvis centre, where ``LT`` ends and both ``LHP``/``RHP`` start).  ``lc``
+    and ``rc`` (the sterno-clavicular joints) sit at ``sp``: the ANSUR
+    clavicle runs from the sternal notch (suprasternale) to the acromion.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "PAPER_SITES", "SITES", "SEGMENTS", "SEGMENT_NAMES", "JOINTS", "DOFS",
+    "SYMMETRIC_PAIRS", "LENGTH_TYPES", "Segment", "Joint", "Dof",
+    "site_index", "segment_index", "segment_of_site", "REST_DIRECTION",
+    "rest_sites", "model_stature", "mirror_name",
+]
+
+#: The 23 landmarks of §3.2: 17 joints (Table 2) and 6 other landmarks.
+PAPER_SITES: tuple[str, ...] = (
+    "wt", "sp", "at", "lc", "rc", "ls", "rs", "le", "re", "lw", "rw",
+    "lh", "rh", "lk", "rk", "la", "ra", "ly", "ry", "lhd", "rhd", "lf", "rf",
+)
+
+#: Every point of the model: the paper's 23 sites, then ``vx`` and ``pv``.
+SITES: tuple[str, ...] = PAPER_SITES + ("vx", "pv")
+
+SITE_DESCRIPTIONS: dict[str, str] = {
+    "wt": "waist joint (navel level, the root)",
+    "sp": "solar plexus joint: top of the upper torso, at the sternal notch",
+    "at": "atlanto-occipital joint (head pivot, ear level)",
+    "lc": "left sterno-clavicular joint (at sp)",
+    "rc": "right sterno-clavicular joint (at sp)",
+    "ls": "left shoulder", "rs": "right shoulder",
+    "le": "left elbow", "re": "right elbow",
+    "lw": "left wrist", "rw": "right wrist",
+    "lh": "left hip-joint centre", "rh": "right hip-joint centre",
+    "lk": "left knee", "rk": "right knee",
+    "la": "left ankle", "ra": "right ankle",
+    "ly": "left eye", "ry": "right eye",
+    "lhd": "base of the left middle finger", "rhd": "base of the right middle finger",
+    "lf": "tip of the left foot", "rf": "tip of the right foot",
+    "vx": "top of the head (vertex)",
+    "pv": "pelvis centre (between the hip joints; not a landmark)",
+}
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One segment of Table 1: a rigid stick from ``proximal`` to ``distal``.
+
+    ``joint`` is the Table 2 joint that rotates this segment relative to
+    ``parent`` (None for segments rigidly attached to their parent, and for
+    the root segment ``LT``).
+    """
+
+    id: str
+    name: str
+    proximal: str
+    distal: str
+    parent: str | None
+    joint: str | None
+
+
+# Topological order: every parent precedes its children.
+SEGMENTS: tuple[Segment, ...] = (
+    Segment("LT", "Lower torso", "wt", "pv", None, None),
+    Segment("LHP", "Left hip", "pv", "lh", "LT", None),
+    Segment("RHP", "Right hip", "pv", "rh", "LT", None),
+    Segment("UT", "Upper torso", "wt", "sp", "LT", "wt"),
+    Segment("NK", "Neck", "sp", "at", "UT", "sp"),
+    Segment("HD", "Head", "at", "vx", "NK", "at"),
+    Segment("LY", "Left eye", "at", "ly", "HD", None),
+    Segment("RY", "Right eye", "at", "ry", "HD", None),
+    Segment("LC", "Left clavicle", "lc", "ls", "UT", "lc"),
+    Segment("RC", "Right clavicle", "rc", "rs", "UT", "rc"),
+    Segment("LUA", "Left upper arm", "ls", "le", "LC", "ls"),
+    Segment("RUA", "Right upper arm", "rs", "re", "RC", "rs"),
+    Segment("LLA", "Left lower arm", "le", "lw", "LUA", "le"),
+    Segment("RLA", "Right lower arm", "re", "rw", "RUA", "re"),
+    Segment("LHD", "Left hand", "lw", "lhd", "LLA", "lw"),
+    Segment("RHD", "Right hand", "rw", "rhd", "RLA", "rw"),
+    Segment("LUL", "Left upper leg", "lh", "lk", "LHP", "lh"),
+    Segment("RUL", "Right upper leg", "rh", "rk", "RHP", "rh"),
+    Segment("LLL", "Left lower leg", "lk", "la", "LUL", "lk"),
+    Segment("RLL", "Right lower leg", "rk", "ra", "RUL", "rk"),
+    Segment("LF", "Left foot", "la", "lf", "LLL", "la"),
+    Segment("RF", "Right foot", "ra", "rf", "RLL", "ra"),
+)
+SEGMENT_NAMES: tuple[str, ...] = tuple(s.id for s in SEGMENTS)
+
+#: Sites that coincide with another site by construction: ``lc``/``rc`` sit at ``sp``.
+COINCIDENT_SITES: dict[str, str] = {"lc": "sp", "rc": "sp"}
+
+#: Left/right segment pairs whose length ratio is held near 1 (§4.3).
+SYMMETRIC_PAIRS: tuple[tuple[str, str], ...] = (
+    ("LY", "RY"), ("LC", "RC"), ("LUA", "RUA"), ("LLA", "RLA"), ("LHD", "RHD"),
+    ("LHP", "RHP"), ("LUL", "RUL"), ("LLL", "RLL"), ("LF", "RF"),
+)
+
+#: The 13 distinct length types when left and right are symmetric, in the
+#: order used by the solver's length parameters.  Each maps to its segments.
+LENGTH_TYPES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("HD", ("HD",)), ("NK", ("NK",)), ("UT", ("UT",)), ("LT", ("LT",)),
+    ("Y", ("LY", "RY")), ("C", ("LC", "RC")), ("UA", ("LUA", "RUA")),
+    ("LA", ("LLA", "RLA")), ("HND", ("LHD", "RHD")), ("HP", ("LHP", "RHP")),
+    ("UL", ("LUL", "RUL")), ("LL", ("LLL", "RLL")), ("F", ("LF", "RF")),
+)
+
+# --- rest directions ------------------------------------------------------
+# Foot: ankle centre to the toe tip.  The toe tip is on the floor and the
+# ankle centre above it (ANSUR II lateral malleolus height, mean 73 mm men /
+# 63 mm women) and ~0.75 foot lengths ahead of it, so the foot points
+# forward and ~20 degrees down in the anatomical position.
+FOOT_PITCH_DEG = 20.0
+# Eye: from the head pivot (tragion level) to the pupil.  ANSUR II: pupils
+# 32 mm lateral (interpupillary breadth / 2) and 17 mm above tragion; the
+# forward offset is not measured by either survey: ~80 mm (tragion to the
+# corneal plane is ~0.4 head lengths; head length 197 mm men).
+EYE_OFFSET_MM = (32.0, 17.0, 80.0)
+
+
+def _unit(v) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    return v / np.linalg.norm(v)
+
+
+_fp = math.radians(FOOT_PITCH_DEG)
+REST_DIRECTION: dict[str, np.ndarray] = {
+    "LT": _unit((0, -1, 0)),
+    "LHP": _unit((1, 0, 0)), "RHP": _unit((-1, 0, 0)),
+    "UT": _unit((0, 1, 0)), "NK": _unit((0, 1, 0)), "HD": _unit((0, 1, 0)),
+    "LY": _unit(EYE_OFFSET_MM),
+    "RY": _unit((-EYE_OFFSET_MM[0], EYE_OFFSET_MM[1], EYE_OFFSET_MM[2])),
+    "LC": _unit((1, 0, 0)), "RC": _unit((-1, 0, 0)),
+    "LUA": _unit((0, -1, 0)), "RUA": _unit((0, -1, 0)),
+    "LLA": _unit((0, -1, 0)), "RLA": _unit((0, -1, 0)),
+    "LHD": _unit((0, -1, 0)), "RHD": _unit((0, -1, 0)),
+    "LUL": _unit((0, -1, 0)), "RUL": _unit((0, -1, 0)),
+    "LLL": _unit((0, -1, 0)), "RLL": _unit((0, -1, 0)),
+    "LF": _unit((0, -math.sin(_fp), math.cos(_fp))),
+    "RF": _unit((0, -math.sin(_fp), math.cos(_fp))),
+}
+
+
+# --- joints and DOFs --------------------------------------------------------
+@dataclass(frozen=True)
+class Dof:
+    """One rotational degree of freedom.
+
+    ``axis`` is a unit body axis (in the parent segment's frame) with the
+    sign that makes a positive angle the ``motion`` named; ``negative`` names
+    the motion of a negative angle.  Limits are read from
+    ``data/joint_limits.csv`` (see :mod:`.limits`).
+    """
+
+    joint: str
+    name: str
+    axis: tuple[float, float, float]
+    motion: str
+    negative: str
+
+    @property
+    def id(self) -> str:
+        return f"{self.joint}.{self.name}"
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One joint of Table 2: ``parent`` segment (From), ``child`` (To)."""
+
+    id: str
+    name: str
+    parent: str
+    child: str
+    priority: int
+    dofs: tuple[Dof, ...]
+
+
+X, Y, Z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+
+
+def _neg(a):
+    return tuple(-c for c in a)
+
+
+def _spine(joint):
+    # Table 2 wt/sp: Ry*Rz*Rx -> flexion (ML), axial rotation, lateral bend (AP).
+    return (
+        Dof(joint, "flexion", X, "flexion (bend forward)", "extension (bend backward)"),
+        Dof(joint, "rotation", Y, "axial rotation to the left", "axial rotation to the right"),
+        Dof(joint, "lateral", _neg(Z), "lateral bend to the left", "lateral bend to the right"),
+    )
+
+
+def _side(side):
+    """Joints of one side; ``side`` is +1 for left, -1 for right."""
+    p = side[0]
+    s = 1.0 if p == "l" else -1.0
+    ap = (0.0, 0.0, s)        # abduction / elevation / radial deviation axis
+    ax = (0.0, s, 0.0)        # external rotation axis (long axis at rest)
+    up = p.upper()
+    return (
+        # Table 2 lc: Rx*Ry -> elevation (AP axis), protraction (vertical axis).
+        Joint(f"{p}c", f"{side} clavicle", "UT", f"{up}C", 3, (
+            Dof(f"{p}c", "elevation", ap, "elevation", "depression"),
+            Dof(f"{p}c", "protraction", _neg(ax), "protraction (forward)", "retraction (backward)"),
+        )),
+        # Table 2 ls: Rz*Rx*Ry -> axial rotation, abduction, flexion.
+        Joint(f"{p}s", f"{side} shoulder", f"{up}C", f"{up}UA", 4, (
+            Dof(f"{p}s", "rotation", ax, "external rotation", "internal rotation"),
+            Dof(f"{p}s", "abduction", ap, "abduction", "adduction"),
+            Dof(f"{p}s", "flexion", _neg(X), "flexion (forward elevation)", "extension"),
+        )),
+        # Table 2 le: Ry -> flexion.
+        Joint(f"{p}e", f"{side} elbow", f"{up}UA", f"{up}LA", 5, (
+            Dof(f"{p}e", "flexion", _neg(X), "flexion", "hyperextension"),
+        )),
+        # Table 2 lw: Ry*Rx*Rz -> flexion, deviation, forearm rotation.
+        Joint(f"{p}w", f"{side} wrist", f"{up}LA", f"{up}HD", 6, (
+            Dof(f"{p}w", "flexion", _neg(X), "palmar flexion", "dorsiflexion (extension)"),
+            Dof(f"{p}w", "deviation", ap, "radial deviation", "ulnar deviation"),
+            Dof(f"{p}w", "pronation", _neg(ax), "pronation", "supination"),
+        )),
+        # Table 2 lh: Rz*Rx*Ry -> axial rotation, abduction, flexion.
+        Joint(f"{p}h", f"{side} hip", "LT", f"{up}UL", 2, (
+            Dof(f"{p}h", "rotation", ax, "external rotation", "internal rotation"),
+            Dof(f"{p}h", "abduction", ap, "abduction", "adduction"),
+            Dof(f"{p}h", "flexion", _neg(X), "flexion", "extension"),
+        )),
+        # Table 2 lk: R-y -> flexion.
+        Joint(f"{p}k", f"{side} knee", f"{up}UL", f"{up}LL", 3, (
+            Dof(f"{p}k", "flexion", X, "flexion", "hyperextension"),
+        )),
+        # Table 2 la: Rz*Rx*Ry -> rotation (vertical), inversion (AP), dorsiflexion (ML).
+        Joint(f"{p}a", f"{side} ankle", f"{up}LL", f"{up}F", 4, (
+            Dof(f"{p}a", "rotation", ax, "abduction (toes out)", "adduction (toes in)"),
+            Dof(f"{p}a", "inversion", _neg(ap), "inversion", "eversion"),
+            Dof(f"{p}a", "dorsiflexion", _neg(X), "dorsiflexion", "plantar flexion"),
+        )),
+    )
+
+
+JOINTS: tuple[Joint, ...] = (
+    Joint("wt", "waist", "LT", "UT", 1, _spine("wt")),
+    Joint("sp", "solar plexus", "UT", "NK", 2, _spine("sp")),
+    # Table 2 at: Rz*Ry*Rx -> axial rotation, flexion, lateral bend.
+    Joint("at", "atlanto-occipital", "NK", "HD", 3, (
+        Dof("at", "rotation", Y, "rotation to the left", "rotation to the right"),
+        Dof("at", "flexion", X, "flexion (nod forward)", "extension (head back)"),
+        Dof("at", "lateral", _neg(Z), "lateral bend to the left", "lateral bend to the right"),
+    )),
+) + _side("left") + _side("right")
+
+JOINT_IDS: tuple[str, ...] = tuple(j.id for j in JOINTS)
+DOFS: tuple[Dof, ...] = tuple(d for j in JOINTS for d in j.dofs)
+DOF_IDS: tuple[str, ...] = tuple(d.id for d in DOFS)
+
+_SITE_INDEX = {s: i for i, s in enumerate(SITES)}
+_SEGMENT_INDEX = {s.id: i for i, s in enumerate(SEGMENTS)}
+_JOINT_BY_ID = {j.id: j for j in JOINTS}
+_SEGMENT_BY_ID = {s.id: s for s in SEGMENTS}
+
+
+def site_index(site: str) -> int:
+    """Index of ``site`` in :data:`SITES`; raises ``KeyError`` if unknown."""
+    return _SITE_INDEX[site]
+
+
+def segment_index(segment: str) -> int:
+    """Index of ``segment`` in :data:`SEGMENTS`; raises ``KeyError`` if unknown."""
+    return _SEGMENT_INDEX[segment]
+
+
+def segment(segment_id: str) -> Segment:
+    return _SEGMENT_BY_ID[segment_id]
+
+
+def joint(joint_id: str) -> Joint:
+    return _JOINT_BY_ID[joint_id]
+
+
+def segment_of_site(site: str) -> Segment | None:
+    """The segment whose distal end is ``site`` (None for the root ``wt`` and for ``lc``/``rc``)."""
+    for s in SEGMENTS:
+        if s.distal == site:
+            return s
+    return None
+
+
+def mirror_name(name: str) -> str:
+    """Left <-> right for a site, segment or joint id (``'LUA'`` -> ``'RUA'``, ``'lw'`` -> ``'rw'``)."""
+    swap = {"l": "r", "r": "l", "L": "R", "R": "L"}
+    if name in ("LT",):  # lower torso, not "left T"
+        return name
+    if name and name[0] in swap and (name in _SITE_INDEX or name in _SEGMENT_INDEX or name in _JOINT_BY_ID):
+        return swap[name[0]] + name[1:]
+    return name
+
+
+def site_positions(lengths, rotations=None) -> np.ndarray:
+    """Positions of all :data:`SITES` for segment ``lengths``, shape (25, 3).
+
+    Parameters
+    ----------
+    lengths : array_like, shape (22,)
+        Segment lengths in :data:`SEGMENTS` order.
+    rotations : dict[str, ndarray (3, 3)], optional
+        Global rotation of each segment frame (body frame -> output frame).
+        Identity for all segments (the rest pose) when omitted.
+
+    Returns
+    -------
+    ndarray, shape (25, 3)
+        Site positions with the waist ``wt`` at the origin.
+    """
+    L = np.asarray(lengths, dtype=float)
+    P = np.zeros((len(SITES), 3))
+    for i, seg in enumerate(SEGMENTS):
+        R = np.eye(3) if rotations is None else rotations[seg.id]
+        P[_SITE_INDEX[seg.distal]] = P[_SITE_INDEX[seg.proximal]] + R @ (L[i] * REST_DIRECTION[seg.id])
+        if seg.id == "UT":
+            P[_SITE_INDEX["lc"]] = P[_SITE_INDEX["rc"]] = P[_SITE_INDEX["sp"]]
+    return P
+
+
+def rest_sites(lengths) -> np.ndarray:
+    """Site positions in the rest (anatomical) pose, body frame, shape (25, 3)."""
+    return site_positions(lengths)
+
+
+def model_stature(lengths) -> float | np.ndarray:
+    """Standing height of the stick model in the rest pose: floor to vertex.
+
+    The floor is the level of the toe tips; stature = ankle height (foot
+    length x sin of the foot pitch) + lower leg + upper leg + lower torso +
+    upper torso + neck + head, which is how the ANSUR II chain of segments
+    adds up to measured stature.  Accepts shape (22,) or (n, 22).
+    """
+    L = np.asarray(lengths, dtype=float)
+    i = _SEGMENT_INDEX
+    return (L[..., i["LF"]] * math.sin(_fp) + L[..., i["LLL"]] + L[..., i["LUL"]]
+            + L[..., i["LT"]] + L[..., i["UT"]] + L[..., i["NK"]] + L[..., i["HD"]])
