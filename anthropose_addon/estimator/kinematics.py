@@ -1,0 +1,178 @@
+"""Forward kinematics of the stick model and its analytic Jacobian.
+
+The pose of the stick model (:mod:`.skeleton`) is a global rotation ``R0``
+(body frame -> output frame), the 41 joint angles and the 22 segment
+lengths.  Each segment frame is ``R_seg = R_parent @ R_joint`` and each
+distal site is ``p_distal = p_proximal + L_seg * R_seg @ d_seg`` with
+``d_seg`` the segment's rest direction (§3.2, the transformation tree).
+
+Derivatives are those of a revolute chain: a DOF with world axis ``w`` and
+pivot ``c`` moves every downstream site ``p`` by ``w x (p - c)`` per
+radian; a log-length moves every site below the segment by the segment's
+vector ``L R d``.  No finite differences are needed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import skeleton as sk
+
+__all__ = ["forward", "segment_frames", "Kinematics", "KINEMATICS", "rotation_matrix"]
+
+N_SITES = len(sk.SITES)
+N_SEG = len(sk.SEGMENTS)
+N_DOF = len(sk.DOFS)
+
+
+def rotation_matrix(axes, angles) -> np.ndarray:
+    """Rodrigues rotations about unit ``axes`` (n, 3) by ``angles`` (n,), shape (n, 3, 3)."""
+    a = np.asarray(axes, dtype=float)
+    t = np.asarray(angles, dtype=float)
+    K = np.zeros(a.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -a[..., 2], a[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = a[..., 2], -a[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -a[..., 1], a[..., 0]
+    s = np.sin(t)[..., None, None]
+    c = (1.0 - np.cos(t))[..., None, None]
+    return np.eye(3) + s * K + c * (K @ K)
+
+
+class Kinematics:
+    """Precomputed structure of the stick model for fast FK and Jacobians."""
+
+    def __init__(self):
+        seg_idx = {s.id: i for i, s in enumerate(sk.SEGMENTS)}
+        site_idx = {s: i for i, s in enumerate(sk.SITES)}
+        self.parent = np.array([-1 if s.parent is None else seg_idx[s.parent] for s in sk.SEGMENTS])
+        self.proximal = np.array([site_idx[s.proximal] for s in sk.SEGMENTS])
+        self.distal = np.array([site_idx[s.distal] for s in sk.SEGMENTS])
+        self.rest = np.array([sk.REST_DIRECTION[s.id] for s in sk.SEGMENTS])
+        self.dof_axes = np.array([d.axis for d in sk.DOFS], dtype=float)
+        # DOF index range of the joint that rotates each segment (empty when rigid).
+        start = {}
+        k = 0
+        for j in sk.JOINTS:
+            start[j.id] = (k, k + len(j.dofs))
+            k += len(j.dofs)
+        self.seg_dofs = [start[s.joint] if s.joint else (0, 0) for s in sk.SEGMENTS]
+        self.dof_segment = np.zeros(N_DOF, dtype=int)  # the child segment a DOF rotates
+        for i, s in enumerate(sk.SEGMENTS):
+            a, b = self.seg_dofs[i]
+            self.dof_segment[a:b] = i
+        self.sp, self.lc, self.rc = site_idx["sp"], site_idx["lc"], site_idx["rc"]
+
+        # moved[i, s]: site s moves with segment i's frame (its distal end and everything below).
+        moved = np.zeros((N_SEG, N_SITES), dtype=bool)
+        for i in reversed(range(N_SEG)):
+            moved[i, self.distal[i]] = True
+            for c in range(N_SEG):
+                if self.parent[c] == i:
+                    moved[i] |= moved[c]
+        for i in range(N_SEG):
+            if moved[i, self.sp]:
+                moved[i, self.lc] = moved[i, self.rc] = True
+        self.moved = moved
+        # length_moved[i, s]: site s is displaced when segment i gets longer, i.e. segment i lies on
+        # the chain of segment vectors that sums to s (the eyes hang from the head's proximal end).
+        defining = {self.distal[i]: i for i in range(N_SEG)}
+        defining[self.lc] = defining[self.rc] = defining[self.sp]
+        lmoved = np.zeros((N_SEG, N_SITES), dtype=bool)
+        for site in range(N_SITES):
+            seg = defining.get(site)
+            while seg is not None:
+                lmoved[seg, site] = True
+                seg = defining.get(self.proximal[seg])
+        self.length_moved = lmoved
+        self.dof_moved = moved[self.dof_segment]          # (41, 25)
+        # Length types: which segments share a length parameter (left = right).
+        self.type_of_segment = np.zeros(N_SEG, dtype=int)
+        for t, (_, segs) in enumerate(sk.LENGTH_TYPES):
+            for s in segs:
+                self.type_of_segment[seg_idx[s]] = t
+        self.n_types = len(sk.LENGTH_TYPES)
+        self.type_matrix = np.zeros((self.n_types, N_SEG))
+        self.type_matrix[self.type_of_segment, np.arange(N_SEG)] = 1.0
+
+    # ------------------------------------------------------------------
+    def evaluate(self, lengths, angles, root=None, jacobian=False):
+        """Sites of the posed model and, optionally, their derivatives.
+
+        Parameters
+        ----------
+        lengths : ndarray, shape (22,)
+            Segment lengths, :data:`skeleton.SEGMENTS` order.
+        angles : ndarray, shape (41,)
+            Joint angles in radians, :data:`skeleton.DOF_IDS` order.
+        root : ndarray, shape (3, 3), optional
+            Global rotation, body frame -> output frame (identity if omitted).
+        jacobian : bool
+            Also return the DOF world axes and pivots.
+
+        Returns
+        -------
+        P : ndarray, shape (25, 3)
+            Site positions, waist at the origin.
+        R : ndarray, shape (22, 3, 3)
+            Segment frame orientations.
+        axes, pivots : ndarray, shape (41, 3)
+            Only with ``jacobian=True``: each DOF's world axis and pivot.
+        """
+        L = np.asarray(lengths, dtype=float)
+        R0 = np.eye(3) if root is None else np.asarray(root, dtype=float)
+        Rd = rotation_matrix(self.dof_axes, angles)      # (41, 3, 3)
+        P = np.zeros((N_SITES, 3))
+        R = np.empty((N_SEG, 3, 3))
+        axes = np.zeros((N_DOF, 3)) if jacobian else None
+        for i in range(N_SEG):
+            p = self.parent[i]
+            Rp = R0 if p < 0 else R[p]
+            a, b = self.seg_dofs[i]
+            Rc = Rp
+            for k in range(a, b):
+                if jacobian:
+                    axes[k] = Rc @ self.dof_axes[k]
+                Rc = Rc @ Rd[k]
+            R[i] = Rc
+            P[self.distal[i]] = P[self.proximal[i]] + L[i] * (Rc @ self.rest[i])
+            if i == 3:  # UT ends at sp: the clavicles start there
+                P[self.lc] = P[self.rc] = P[self.sp]
+        if not jacobian:
+            return P, R
+        pivots = P[self.proximal[self.dof_segment]]
+        return P, R, axes, pivots
+
+    def angle_jacobian(self, P, axes, pivots):
+        """dP/dθ, shape (41, 25, 3): ``w_k x (p - c_k)`` for downstream sites."""
+        J = np.cross(axes[:, None, :], P[None, :, :] - pivots[:, None, :])
+        J *= self.dof_moved[:, :, None]
+        return J
+
+    def log_length_jacobian(self, lengths, R):
+        """dP/d(log L_type), shape (13, 25, 3), left/right sharing a type."""
+        vec = np.asarray(lengths)[:, None] * np.einsum("sij,sj->si", R, self.rest)   # (22, 3)
+        Jseg = self.length_moved[:, :, None] * vec[:, None, :]                             # (22, 25, 3)
+        return np.einsum("ts,sij->tij", self.type_matrix, Jseg)
+
+
+KINEMATICS = Kinematics()
+
+
+def forward(lengths, angles, root=None) -> np.ndarray:
+    """Site positions of the posed stick model, shape (25, 3), wt at the origin.
+
+    Parameters
+    ----------
+    lengths : array_like, shape (22,)
+        Segment lengths in :data:`skeleton.SEGMENTS` order (any unit).
+    angles : array_like, shape (41,)
+        Joint angles in radians, :data:`skeleton.DOF_IDS` order.
+    root : array_like, shape (3, 3), optional
+        Global rotation taking body-frame vectors to the output frame.
+    """
+    return KINEMATICS.evaluate(lengths, angles, root)[0]
+
+
+def segment_frames(lengths, angles, root=None) -> np.ndarray:
+    """Orientation of every segment frame, shape (22, 3, 3)."""
+    return KINEMATICS.evaluate(lengths, angles, root)[1]
