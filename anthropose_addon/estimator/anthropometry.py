@@ -716,7 +716,7 @@ def _check_projected(projected) -> dict[str, float]:
 
 
 def initial_lengths(projected: Mapping[str, float], family: CadreFamily, *,
-                    ridge: float = 1e-9) -> InitialLengths:
+                    ridge: float = 0.1) -> InitialLengths:
     """Initial anthropometric estimate q* of §4.2 (Step 2 of Algorithm 2).
 
     Parameters
@@ -732,11 +732,15 @@ def initial_lengths(projected: Mapping[str, float], family: CadreFamily, *,
         hands) are ignored with a warning.
     family : CadreFamily
     ridge : float
-        Relative Tikhonov term added to the ratio covariance O before
-        inversion, ``O + ridge * mean(diag O) * I``: the ratios of p
-        lengths have only p - 1 degrees of freedom, so O is near-singular
-        when p >= 3; the ridge keeps the inverse finite and leaves the
-        exact-match minimum (distance 0) unchanged.
+        Relative shrinkage added to the ratio covariance O before
+        inversion, ``O + ridge * mean(diag O) * I`` (``ridge=0`` is the
+        paper's form exactly).  The p(p-1)/2 ratios of p lengths have only
+        p - 1 degrees of freedom, so O is near-singular when p >= 3 and its
+        exact inverse is dominated by tiny curvature directions: with 2 %
+        noise on seven projected lengths, ``ridge=1e-9`` picks models whose
+        proportions are 6.3 % off (worse than the mean's 5.4 %), the
+        default 0.1 gives 2.2 % (docs/anthropometry.md).  Any ridge keeps
+        the exact-match minimum (distance 0) unchanged.
 
     Returns
     -------
