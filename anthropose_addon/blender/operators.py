@@ -1,0 +1,550 @@
+"""Operators.  Every failure the artist can cause ends in a report saying
+what is wrong and how to fix it (``state.UserError``), never a traceback;
+nothing already placed is lost on error."""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+
+import bpy
+from bpy.props import BoolProperty, IntProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper, ImportHelper
+
+from ..estimator import skeleton
+from . import overlay, props, state
+from .state import UserError
+
+_ACTIVE_PLACEMENT = {"site": None}
+
+
+def active_placement_site():
+    return _ACTIVE_PLACEMENT["site"]
+
+
+def _settings(context):
+    return props.ensure(context.scene.anthropose)
+
+
+def _prefs(context):
+    addon = context.preferences.addons.get(__package__.rpartition(".")[0])
+    return addon.preferences if addon is not None else None
+
+
+def _max_hypotheses(context):
+    p = _prefs(context)
+    return int(p.max_hypotheses) if p is not None else 8
+
+
+def _report_notes(op, notes):
+    for n in notes:
+        op.report({"WARNING"}, n)
+
+
+class ANTHROPOSE_OT_load_photo(bpy.types.Operator, ImportHelper):
+    """Load a reference photo: an orthographic camera looks at it, render size matches it"""
+    bl_idname = "anthropose.load_photo"
+    bl_label = "Load Photo"
+    bl_options = {"REGISTER", "UNDO"}
+    filter_glob: StringProperty(default="*.png;*.jpg;*.jpeg;*.tif;*.tiff;*.bmp;*.webp;*.exr", options={"HIDDEN"})
+
+    def execute(self, context):
+        path = bpy.path.abspath(self.filepath)
+        if not self.filepath or not os.path.isfile(path):
+            self.report({"ERROR"}, f"Photo not found: '{self.filepath}'. Pick an existing image file")
+            return {"CANCELLED"}
+        try:
+            img = bpy.data.images.load(path, check_existing=True)
+        except RuntimeError as e:
+            self.report({"ERROR"}, f"Cannot read '{os.path.basename(path)}' as an image ({e}). "
+                                   f"Use a PNG, JPEG, TIFF or EXR file")
+            return {"CANCELLED"}
+        if img.size[0] == 0 or img.size[1] == 0:
+            if img.users == 0:
+                bpy.data.images.remove(img)
+            self.report({"ERROR"}, f"'{os.path.basename(path)}' has no pixels Blender can read. "
+                                   f"Use a PNG, JPEG, TIFF or EXR file")
+            return {"CANCELLED"}
+        settings = _settings(context)
+        state.setup_photo_camera(context, settings, img)
+        state.view_through_camera(context)
+        self.report({"INFO"}, f"Photo {img.size[0]}x{img.size[1]} loaded; now Place Landmarks")
+        return {"FINISHED"}
+
+
+class ANTHROPOSE_OT_import_landmarks(bpy.types.Operator, ImportHelper):
+    """Import landmarks and parallel marks from an observation file (anthropose.observation/1)"""
+    bl_idname = "anthropose.import_landmarks"
+    bl_label = "Import Landmarks"
+    bl_options = {"REGISTER", "UNDO"}
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+    def execute(self, context):
+        path = bpy.path.abspath(self.filepath)
+        try:
+            try:
+                with open(path, encoding="utf-8") as f:
+                    text = f.read()
+            except OSError as e:
+                raise UserError(f"cannot read '{self.filepath}' ({e.strerror}); pick an existing landmarks "
+                                f".json file") from None
+            data = state.parse_observation(text, os.path.basename(path))
+        except UserError as e:
+            self.report({"ERROR"}, f"Landmarks not imported: {e}")
+            return {"CANCELLED"}
+        settings = _settings(context)
+        state.apply_observation(settings, data)
+        n = sum(lm.placed for lm in settings.landmarks)
+        self.report({"INFO"}, f"Imported {n} landmarks")
+        return {"FINISHED"}
+
+
+class ANTHROPOSE_OT_export_landmarks(bpy.types.Operator, ExportHelper):
+    """Export the landmarks and marks as an observation file (anthropose.observation/1)"""
+    bl_idname = "anthropose.export_landmarks"
+    bl_label = "Export Landmarks"
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+    def execute(self, context):
+        obs = state.observation_from_settings(_settings(context))
+        try:
+            with open(bpy.path.abspath(self.filepath), "w", encoding="utf-8") as f:
+                json.dump(obs, f, indent=1)
+        except OSError as e:
+            self.report({"ERROR"}, f"Cannot write '{self.filepath}' ({e.strerror}); choose another folder")
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+class ANTHROPOSE_OT_export_result(bpy.types.Operator, ExportHelper):
+    """Export the estimate (all hypotheses) as anthropose.estimate/1 JSON"""
+    bl_idname = "anthropose.export_result"
+    bl_label = "Export Result"
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+
+    def execute(self, context):
+        est = state.load_estimate(_settings(context))
+        if est is None:
+            self.report({"ERROR"}, "No estimate to export: run Estimate first")
+            return {"CANCELLED"}
+        est = dict(est)
+        est["selected"] = int(context.scene.anthropose.hypothesis_index)
+        try:
+            with open(bpy.path.abspath(self.filepath), "w", encoding="utf-8") as f:
+                json.dump(est, f, indent=1)
+        except OSError as e:
+            self.report({"ERROR"}, f"Cannot write '{self.filepath}' ({e.strerror}); choose another folder")
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+class ANTHROPOSE_OT_clear_landmarks(bpy.types.Operator):
+    """Remove all placed landmarks and marks (undo brings them back)"""
+    bl_idname = "anthropose.clear_landmarks"
+    bl_label = "Clear Landmarks"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        s = _settings(context)
+        for lm in s.landmarks:
+            lm.placed = False
+        for sg in s.segments:
+            sg.parallel = False
+            sg.depth = ""
+        s.active_site = 0
+        return {"FINISHED"}
+
+
+class ANTHROPOSE_OT_toggle_parallel(bpy.types.Operator):
+    """Mark or unmark a segment as lying parallel to the image plane"""
+    bl_idname = "anthropose.toggle_parallel"
+    bl_label = "Toggle Parallel"
+    bl_options = {"REGISTER", "UNDO"}
+    segment: StringProperty(name="Segment")
+
+    def execute(self, context):
+        sg = props.segment(_settings(context), self.segment)
+        if sg is None:
+            self.report({"ERROR"}, f"Unknown segment '{self.segment}' (one of {', '.join(skeleton.SEGMENT_NAMES)})")
+            return {"CANCELLED"}
+        sg.parallel = not sg.parallel
+        return {"FINISHED"}
+
+
+# --- estimate ------------------------------------------------------------------------
+def _finish_estimate(op, context, est, success_msg):
+    settings = _settings(context)
+    previous = (settings.estimate_json, settings.hypothesis_index)
+    settings.running = True  # no reapply from the index update below
+    try:
+        state.store_estimate(settings, est)
+        settings.hypothesis_index = 0
+    finally:
+        settings.running = False
+    try:
+        obj, notes = state.apply_hypothesis(context, settings)
+    except (UserError, ValueError, KeyError) as e:
+        settings.running = True
+        settings.estimate_json, settings.hypothesis_index = previous
+        settings.running = False
+        op.report({"ERROR"}, f"The estimate could not be applied to the rig: {e}")
+        return {"CANCELLED"}
+    _report_notes(op, notes)
+    for w in est.get("warnings", [])[:5]:
+        op.report({"WARNING"}, f"Estimator: {w}")
+    h = est["hypotheses"][0]
+    op.report({"INFO"}, f"{success_msg}: {len(est['hypotheses'])} hypotheses, best RMS "
+                        f"{float(h.get('rms_px', 0)):.1f} px; armature '{obj.name}' is active")
+    return {"FINISHED"}
+
+
+class _EstimateBase:
+    _thread = None
+    _timer = None
+
+    def observation(self, context):
+        return state.observation_from_settings(_settings(context))
+
+    def prepare(self, context):
+        """Raise UserError when not ready; return the observation."""
+        settings = _settings(context)
+        state.check_ready(settings)
+        return self.observation(context)
+
+    def success_message(self):
+        return "Estimated"
+
+    def execute(self, context):
+        try:
+            obs = self.prepare(context)
+            est = state.run_estimator(obs, _max_hypotheses(context))
+        except UserError as e:
+            self.report({"ERROR"}, f"{self.bl_label} failed: {e}")
+            return {"CANCELLED"}
+        return _finish_estimate(self, context, est, self.success_message())
+
+    def invoke(self, context, event):
+        if context.window is None:
+            return self.execute(context)
+        try:
+            obs = self.prepare(context)
+        except UserError as e:
+            self.report({"ERROR"}, f"{self.bl_label} failed: {e}")
+            return {"CANCELLED"}
+        self._result = {}
+        n = _max_hypotheses(context)
+
+        def work():
+            try:
+                self._result["estimate"] = state.run_estimator(obs, n)
+            except UserError as e:
+                self._result["error"] = str(e)
+            except Exception as e:  # an estimator bug: still a report, not a traceback
+                self._result["error"] = f"internal estimator error ({type(e).__name__}: {e}); please report it"
+        self._t0 = time.monotonic()
+        self._thread = threading.Thread(target=work, daemon=True)
+        self._thread.start()
+        _settings(context).running = True
+        self._timer = context.window_manager.event_timer_add(0.1, window=context.window)
+        context.window_manager.modal_handler_add(self)
+        context.window_manager.progress_begin(0, 100)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        dt = time.monotonic() - self._t0
+        context.window_manager.progress_update(min(99, int(dt * 10)))
+        if context.area:
+            context.area.header_text_set(f"Anthropose: estimating... {dt:.1f} s")
+        if self._thread.is_alive():
+            return {"RUNNING_MODAL"}
+        context.window_manager.event_timer_remove(self._timer)
+        context.window_manager.progress_end()
+        if context.area:
+            context.area.header_text_set(None)
+        _settings(context).running = False
+        if "error" in self._result:
+            self.report({"ERROR"}, f"{self.bl_label} failed: {self._result['error']}")
+            return {"CANCELLED"}
+        return _finish_estimate(self, context, self._result["estimate"], self.success_message())
+
+
+class ANTHROPOSE_OT_estimate(_EstimateBase, bpy.types.Operator):
+    """Estimate proportions and pose from the landmarks; create or update the armature and fit the camera"""
+    bl_idname = "anthropose.estimate"
+    bl_label = "Estimate"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene is not None and not context.scene.anthropose.running
+
+
+class ANTHROPOSE_OT_flip_segment(_EstimateBase, bpy.types.Operator):
+    """Flip the segment toward/away from the camera and re-solve with that choice forced"""
+    bl_idname = "anthropose.flip_segment"
+    bl_label = "Flip Segment"
+    bl_options = {"REGISTER", "UNDO"}
+    segment: StringProperty(name="Segment")
+
+    def prepare(self, context):
+        settings = _settings(context)
+        sg = props.segment(settings, self.segment)
+        if sg is None:
+            raise UserError(f"unknown segment '{self.segment}' (one of {', '.join(skeleton.SEGMENT_NAMES)})")
+        hyp = state.current_hypothesis(settings)
+        if hyp is None:
+            raise UserError("no estimate yet: run Estimate first, then flip")
+        state.check_ready(settings)
+        now = hyp.get("depth", {}).get(self.segment, "") or sg.depth
+        self._new_depth = "away" if now == "toward" else "toward"
+        obs = state.observation_from_settings(settings)
+        obs.setdefault("depth", {})[self.segment] = self._new_depth
+        return obs
+
+    def success_message(self):
+        return f"{self.segment} flipped {self._new_depth} the camera"
+
+    def execute(self, context):
+        r = super().execute(context)
+        if r == {"FINISHED"}:
+            props.segment(_settings(context), self.segment).depth = self._new_depth
+        return r
+
+    def modal(self, context, event):
+        r = super().modal(context, event)
+        if r == {"FINISHED"}:
+            props.segment(_settings(context), self.segment).depth = self._new_depth
+        return r
+
+
+class ANTHROPOSE_OT_clear_depth(bpy.types.Operator):
+    """Stop forcing the depth of a segment (takes effect at the next estimate)"""
+    bl_idname = "anthropose.clear_depth"
+    bl_label = "Free Depth"
+    bl_options = {"REGISTER", "UNDO"}
+    segment: StringProperty(name="Segment")
+
+    def execute(self, context):
+        sg = props.segment(_settings(context), self.segment)
+        if sg is not None:
+            sg.depth = ""
+        return {"FINISHED"}
+
+
+class ANTHROPOSE_OT_select_hypothesis(bpy.types.Operator):
+    """Pose the armature as one of the ranked hypotheses"""
+    bl_idname = "anthropose.select_hypothesis"
+    bl_label = "Select Hypothesis"
+    bl_options = {"REGISTER", "UNDO"}
+    index: IntProperty(name="Index", min=0)
+
+    def execute(self, context):
+        settings = _settings(context)
+        est = state.load_estimate(settings)
+        if est is None or not est.get("hypotheses"):
+            self.report({"ERROR"}, "No estimate yet: run Estimate first")
+            return {"CANCELLED"}
+        n = len(est["hypotheses"])
+        if self.index >= n:
+            self.report({"ERROR"}, f"Hypothesis {self.index} does not exist: choose 0 to {n - 1}")
+            return {"CANCELLED"}
+        settings.running = True
+        settings.hypothesis_index = self.index
+        settings.running = False
+        try:
+            _, notes = state.apply_hypothesis(context, settings)
+        except (UserError, ValueError, KeyError) as e:
+            self.report({"ERROR"}, f"Cannot pose hypothesis {self.index}: {e}")
+            return {"CANCELLED"}
+        _report_notes(self, notes)
+        return {"FINISHED"}
+
+
+# --- modal landmark placement -----------------------------------------------------
+HELP = "click: place  drag: move  S: skip  Backspace: undo  P: parallel (segment under mouse)  Enter/Esc: done"
+PICK_RADIUS_PX = 10.0
+
+
+class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
+    """Click the person's landmarks on the photo in a guided order"""
+    bl_idname = "anthropose.place_landmarks"
+    bl_label = "Place Landmarks"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return context.area is not None and context.area.type == "VIEW_3D"
+
+    # The state is kept in plain attributes so tests can drive modal() with fake events.
+    def start(self, context):
+        settings = _settings(context)
+        self._history = []   # (site, placed, x, y) before each change
+        self._drag = None
+        order = list(props.GUIDED_ORDER)
+        placed = {lm.site for lm in settings.landmarks if lm.placed}
+        nxt = next((i for i, s in enumerate(order) if s not in placed), len(order))
+        settings.active_site = nxt
+        self._update_header(context)
+
+    def invoke(self, context, event):
+        if context.scene.camera is None or _settings(context).image is None:
+            self.report({"ERROR"}, "Load a photo first (Load Photo): landmarks are placed on it")
+            return {"CANCELLED"}
+        if context.region_data is not None:
+            context.region_data.view_perspective = "CAMERA"
+        self.start(context)
+        context.window_manager.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def _current(self, context):
+        i = _settings(context).active_site
+        return props.GUIDED_ORDER[i] if 0 <= i < len(props.GUIDED_ORDER) else None
+
+    def _update_header(self, context):
+        site = self._current(context)
+        _ACTIVE_PLACEMENT["site"] = site
+        if site is None:
+            text = f"Anthropose: all sites done ({HELP})"
+        else:
+            text = f"Anthropose: place {site} - {skeleton.SITE_DESCRIPTIONS[site]}   ({HELP})"
+        if getattr(context, "area", None) is not None:
+            context.area.header_text_set(text)
+            context.area.tag_redraw()
+        ws = getattr(context, "workspace", None)
+        if ws is not None:
+            ws.status_text_set(text)
+        self.header = text
+
+    def _advance(self, context):
+        settings = _settings(context)
+        placed = {lm.site for lm in settings.landmarks if lm.placed}
+        order = props.GUIDED_ORDER
+        i = settings.active_site + 1
+        while i < len(order) and order[i] in placed:
+            i += 1
+        settings.active_site = i
+
+    def _photo_xy(self, context, event):
+        rect = overlay.camera_frame_rect(context)
+        if rect is None:
+            return None
+        return overlay.region_to_photo(event.mouse_region_x, event.mouse_region_y, rect,
+                                       state.image_size(_settings(context)))
+
+    def _pick(self, context, event):
+        rect = overlay.camera_frame_rect(context)
+        settings = _settings(context)
+        size = state.image_size(settings)
+        best, bd = None, PICK_RADIUS_PX
+        for lm in settings.landmarks:
+            if lm.placed:
+                x, y = overlay.photo_to_region(lm.x, lm.y, rect, size)
+                d = ((x - event.mouse_region_x) ** 2 + (y - event.mouse_region_y) ** 2) ** 0.5
+                if d <= bd:
+                    best, bd = lm, d
+        return best
+
+    def _finish(self, context, cancelled=False):
+        _ACTIVE_PLACEMENT["site"] = None
+        if getattr(context, "area", None) is not None:
+            context.area.header_text_set(None)
+            context.area.tag_redraw()
+        ws = getattr(context, "workspace", None)
+        if ws is not None:
+            ws.status_text_set(None)
+        return {"FINISHED"}
+
+    def modal(self, context, event):
+        settings = _settings(context)
+        et, ev = event.type, event.value
+        if et in {"RET", "NUMPAD_ENTER", "ESC", "RIGHTMOUSE"} and ev == "PRESS":
+            return self._finish(context)
+        if et in {"MIDDLEMOUSE", "WHEELUPMOUSE", "WHEELDOWNMOUSE", "TRACKPADPAN", "TRACKPADZOOM"}:
+            return {"PASS_THROUGH"}
+        if et == "MOUSEMOVE":
+            if self._drag is not None:
+                xy = self._photo_xy(context, event)
+                if xy is not None:
+                    self._drag.x, self._drag.y = xy
+                    if getattr(context, "area", None) is not None:
+                        context.area.tag_redraw()
+                return {"RUNNING_MODAL"}
+            return {"PASS_THROUGH"}
+        if et == "LEFTMOUSE":
+            if ev == "RELEASE":
+                self._drag = None
+                return {"RUNNING_MODAL"}
+            if ev != "PRESS":
+                return {"RUNNING_MODAL"}
+            xy = self._photo_xy(context, event)
+            if xy is None:
+                self.report({"WARNING"}, "Switch the view to the camera (Numpad 0) to place landmarks")
+                return {"RUNNING_MODAL"}
+            hit = self._pick(context, event)
+            if hit is not None:
+                self._history.append((hit.site, True, hit.x, hit.y))
+                self._drag = hit
+                return {"RUNNING_MODAL"}
+            site = self._current(context)
+            if site is None:
+                return {"RUNNING_MODAL"}
+            lm = props.landmark(settings, site)
+            self._history.append((site, lm.placed, lm.x, lm.y))
+            lm.x, lm.y = xy
+            lm.placed = True
+            self._advance(context)
+            self._update_header(context)
+            return {"RUNNING_MODAL"}
+        if ev != "PRESS":
+            return {"RUNNING_MODAL"} if et in {"S", "P", "BACK_SPACE", "Z"} else {"PASS_THROUGH"}
+        if et == "S":  # skip a hidden site
+            if self._current(context) is not None:
+                self._history.append(("<skip>", settings.active_site, 0.0, 0.0))
+                self._advance(context)
+                self._update_header(context)
+            return {"RUNNING_MODAL"}
+        if et == "BACK_SPACE" or (et == "Z" and event.ctrl):
+            if self._history:
+                site, placed, x, y = self._history.pop()
+                if site == "<skip>":
+                    settings.active_site = placed
+                elif site == "<parallel>":
+                    sg = props.segment(settings, placed)
+                    sg.parallel = not sg.parallel
+                else:
+                    lm = props.landmark(settings, site)
+                    lm.placed, lm.x, lm.y = placed, x, y
+                    if not placed:
+                        settings.active_site = props.GUIDED_ORDER.index(site)
+                self._update_header(context)
+            return {"RUNNING_MODAL"}
+        if et == "P":
+            xy = self._photo_xy(context, event)
+            lms = {lm.site: (lm.x, lm.y) for lm in settings.landmarks if lm.placed}
+            seg, _ = overlay.nearest_segment(lms, *xy) if xy is not None else (None, 0)
+            if seg is None:
+                self.report({"WARNING"}, "Place both ends of a segment, then press P near it")
+            else:
+                sg = props.segment(settings, seg)
+                sg.parallel = not sg.parallel
+                self._history.append(("<parallel>", seg, 0.0, 0.0))
+                self.report({"INFO"}, f"{seg} {'marked' if sg.parallel else 'no longer marked'} parallel")
+                if getattr(context, "area", None) is not None:
+                    context.area.tag_redraw()
+            return {"RUNNING_MODAL"}
+        return {"PASS_THROUGH"}
+
+
+CLASSES = (
+    ANTHROPOSE_OT_load_photo, ANTHROPOSE_OT_import_landmarks, ANTHROPOSE_OT_export_landmarks,
+    ANTHROPOSE_OT_export_result, ANTHROPOSE_OT_clear_landmarks, ANTHROPOSE_OT_toggle_parallel,
+    ANTHROPOSE_OT_estimate, ANTHROPOSE_OT_flip_segment, ANTHROPOSE_OT_clear_depth,
+    ANTHROPOSE_OT_select_hypothesis, ANTHROPOSE_OT_place_landmarks,
+)

@@ -1,0 +1,160 @@
+"""Sidebar panels (3D viewport, tab "Anthropose"), the hypotheses list and preferences."""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import IntProperty
+
+from ..estimator import skeleton
+from . import props, state
+
+CATEGORY = "Anthropose"
+_ratio_cache = {"key": None, "value": None}
+
+
+class ANTHROPOSE_UL_hypotheses(bpy.types.UIList):
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        row = layout.row(align=True)
+        row.label(text=f"#{item.rank}", icon="ARMATURE_DATA")
+        row.label(text=f"RMS {item.rms_px:.1f} px")
+        row.label(text=f"cost {item.cost:.3g}")
+
+
+class _Panel:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = CATEGORY
+
+
+class ANTHROPOSE_PT_main(_Panel, bpy.types.Panel):
+    bl_idname = "ANTHROPOSE_PT_main"
+    bl_label = "Anthropose"
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.anthropose
+        col = layout.column(align=True)
+        col.operator("anthropose.load_photo", icon="IMAGE_DATA")
+        if s.image is not None:
+            col.label(text=f"{s.image.name} ({s.image.size[0]}x{s.image.size[1]})")
+        else:
+            col.label(text="No photo: load one to start", icon="INFO")
+        col = layout.column(align=True)
+        col.operator("anthropose.place_landmarks", icon="MOUSE_LMB")
+        n = sum(1 for lm in s.landmarks if lm.placed)
+        col.label(text=f"{n} of {len(props.GUIDED_ORDER)} sites placed")
+        row = col.row(align=True)
+        row.operator("anthropose.import_landmarks", text="Import", icon="IMPORT")
+        row.operator("anthropose.export_landmarks", text="Export", icon="EXPORT")
+        row.operator("anthropose.clear_landmarks", text="", icon="X")
+        row = layout.row(align=True)
+        row.prop(s, "show_overlay")
+        row.prop(s, "show_labels")
+        col = layout.column(align=True)
+        col.prop(s, "stature")
+        col.prop(s, "population", text="")
+        row = col.row()
+        row.scale_y = 1.4
+        row.enabled = not s.running
+        row.operator("anthropose.estimate", text="Estimating..." if s.running else "Estimate", icon="PLAY")
+        if s.rig is not None:
+            col.label(text=f"Armature: {s.rig.name}", icon="OUTLINER_OB_ARMATURE")
+
+
+class ANTHROPOSE_PT_parallel(_Panel, bpy.types.Panel):
+    bl_idname = "ANTHROPOSE_PT_parallel"
+    bl_label = "Parallel to the Image"
+    bl_parent_id = "ANTHROPOSE_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.anthropose
+        grid = self.layout.grid_flow(columns=3, align=True)
+        for sg in s.segments:
+            grid.prop(sg, "parallel", text=sg.segment, toggle=True)
+
+
+class ANTHROPOSE_PT_hypotheses(_Panel, bpy.types.Panel):
+    bl_idname = "ANTHROPOSE_PT_hypotheses"
+    bl_label = "Hypotheses"
+    bl_parent_id = "ANTHROPOSE_PT_main"
+
+    def draw(self, context):
+        s = context.scene.anthropose
+        layout = self.layout
+        if not len(s.hypotheses):
+            layout.label(text="Estimate to see the ranked solutions")
+            return
+        layout.template_list("ANTHROPOSE_UL_hypotheses", "", s, "hypotheses", s, "hypothesis_index", rows=3)
+        layout.operator("anthropose.export_result", icon="EXPORT")
+
+
+class ANTHROPOSE_PT_flip(_Panel, bpy.types.Panel):
+    bl_idname = "ANTHROPOSE_PT_flip"
+    bl_label = "Flip Toward / Away"
+    bl_parent_id = "ANTHROPOSE_PT_main"
+
+    def draw(self, context):
+        s = context.scene.anthropose
+        hyp = state.current_hypothesis(s)
+        layout = self.layout
+        if hyp is None:
+            layout.label(text="Estimate first")
+            return
+        depth = hyp.get("depth", {})
+        col = layout.column(align=True)
+        for seg in skeleton.SEGMENTS:
+            d = depth.get(seg.id)
+            if d is None:
+                continue
+            sg = props.segment(s, seg.id)
+            row = col.row(align=True)
+            row.label(text=f"{seg.id}  {seg.name}")
+            icon = {"toward": "TRIA_DOWN", "away": "TRIA_UP"}.get(d, "REMOVE")
+            op = row.operator("anthropose.flip_segment", text=d or "in plane", icon=icon)
+            op.segment = seg.id
+            if sg is not None and sg.depth:
+                op2 = row.operator("anthropose.clear_depth", text="", icon="UNLOCKED")
+                op2.segment = seg.id
+
+
+class ANTHROPOSE_PT_ratios(_Panel, bpy.types.Panel):
+    bl_idname = "ANTHROPOSE_PT_ratios"
+    bl_label = "Proportions"
+    bl_parent_id = "ANTHROPOSE_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        s = context.scene.anthropose
+        hyp = state.current_hypothesis(s)
+        layout = self.layout
+        if hyp is None:
+            layout.label(text="Estimate first")
+            return
+        grid = layout.grid_flow(columns=2, align=True)
+        for k, v in hyp.get("ratios", {}).items():
+            grid.label(text=k)
+            grid.label(text=f"{float(v):.3f}")
+        col = layout.column(align=True)
+        col.label(text=f"Lengths at {s.stature:.2f} m stature:")
+        grid = layout.grid_flow(columns=2, align=True)
+        for seg in skeleton.SEGMENT_NAMES:
+            if seg in hyp.get("lengths", {}):
+                grid.label(text=seg)
+                grid.label(text=f"{float(hyp['lengths'][seg]) * s.stature * 100:.1f} cm")
+
+
+class AnthroposePreferences(bpy.types.AddonPreferences):
+    # the extension's package (bl_ext.<repo>.anthropose), this module is <package>.blender.panels
+    bl_idname = __package__.rpartition(".")[0]
+    max_hypotheses: IntProperty(name="Hypotheses to keep", default=8, min=1, max=32)
+    dot_size: IntProperty(name="Landmark dot size", default=8, min=2, max=30)
+
+    def draw(self, context):
+        col = self.layout.column()
+        col.prop(self, "max_hypotheses")
+        col.prop(self, "dot_size")
+
+
+CLASSES = (ANTHROPOSE_UL_hypotheses, ANTHROPOSE_PT_main, ANTHROPOSE_PT_parallel, ANTHROPOSE_PT_hypotheses,
+           ANTHROPOSE_PT_flip, ANTHROPOSE_PT_ratios, AnthroposePreferences)

@@ -1,0 +1,122 @@
+"""Property groups: everything the artist sets lives in the .blend.
+
+Attached in :func:`register` (Rigify style): ``Scene.anthropose`` holds the
+photo, the landmarks (pixels in the photo, origin top-left, y down), the
+parallel marks and forced depths per segment, the stature, the estimate (its
+JSON, as the estimator returned it) and the chosen hypothesis.
+"""
+
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
+                       PointerProperty, StringProperty)
+
+from ..estimator import skeleton
+
+#: Clickable sites in the guided order (lc/rc sit at sp; pv is not a landmark).
+GUIDED_ORDER = ("vx", "ly", "ry", "at", "sp", "wt",
+                "ls", "le", "lw", "lhd", "rs", "re", "rw", "rhd",
+                "lh", "lk", "la", "lf", "rh", "rk", "ra", "rf")
+POPULATIONS = (("ansur2", "ANSUR II (both sexes)", "US Army ANSUR II, men and women"),
+               ("ansur2-male", "ANSUR II men", "US Army ANSUR II, men"),
+               ("ansur2-female", "ANSUR II women", "US Army ANSUR II, women"))
+
+
+def _on_stature(self, context):
+    from . import state
+    try:
+        state.reapply(context, self)
+    except Exception:  # never raise from a property update; the next estimate re-applies it
+        pass
+
+
+def _on_hypothesis(self, context):
+    from . import state
+    try:
+        state.reapply(context, self)
+    except Exception:
+        pass
+
+
+class AnthroposeLandmark(bpy.types.PropertyGroup):
+    site: StringProperty(name="Site")
+    x: FloatProperty(name="X", description="Pixels from the photo's left edge")
+    y: FloatProperty(name="Y", description="Pixels from the photo's top edge")
+    placed: BoolProperty(name="Placed", default=False)
+
+
+class AnthroposeSegment(bpy.types.PropertyGroup):
+    segment: StringProperty(name="Segment")
+    parallel: BoolProperty(name="Parallel", description="Lies nearly parallel to the image plane", default=False)
+    depth: EnumProperty(name="Forced depth", items=(("", "Free", "Let the estimate decide"),
+                                                   ("toward", "Toward", "Distal end nearer the camera"),
+                                                   ("away", "Away", "Distal end farther from the camera")),
+                        default="")
+
+
+class AnthroposeHypothesis(bpy.types.PropertyGroup):
+    rank: IntProperty(name="Rank")
+    cost: FloatProperty(name="Cost")
+    rms_px: FloatProperty(name="RMS (px)")
+
+
+class AnthroposeSettings(bpy.types.PropertyGroup):
+    image: PointerProperty(name="Photo", type=bpy.types.Image)
+    image_width: IntProperty(name="Width", description="Photo width in pixels", default=0, min=0)
+    image_height: IntProperty(name="Height", description="Photo height in pixels", default=0, min=0)
+    camera: PointerProperty(name="Camera", type=bpy.types.Object)
+    rig: PointerProperty(name="Armature", type=bpy.types.Object)
+    landmarks: CollectionProperty(type=AnthroposeLandmark)
+    segments: CollectionProperty(type=AnthroposeSegment)
+    active_site: IntProperty(name="Next site", default=0)
+    stature: FloatProperty(name="Stature", default=1.75, min=0.3, max=3.0, unit="LENGTH",
+                           description="Standing height of the rig (the photo fixes proportions only)",
+                           update=_on_stature)
+    population: EnumProperty(name="Population", items=POPULATIONS, default="ansur2")
+    estimate_json: StringProperty(name="Estimate", description="The last estimate (anthropose.estimate/1)")
+    hypotheses: CollectionProperty(type=AnthroposeHypothesis)
+    hypothesis_index: IntProperty(name="Hypothesis", default=0, min=0, update=_on_hypothesis)
+    running: BoolProperty(name="Estimating", default=False, options={"SKIP_SAVE"})
+    show_overlay: BoolProperty(name="Show landmarks", default=True)
+    show_labels: BoolProperty(name="Labels", default=True)
+
+
+CLASSES = (AnthroposeLandmark, AnthroposeSegment, AnthroposeHypothesis, AnthroposeSettings)
+
+
+def ensure(settings):
+    """Create the landmark and segment entries once (never from draw())."""
+    have = {lm.site for lm in settings.landmarks}
+    for s in GUIDED_ORDER:
+        if s not in have:
+            settings.landmarks.add().site = s
+    have = {sg.segment for sg in settings.segments}
+    for s in skeleton.SEGMENT_NAMES:
+        if s not in have:
+            settings.segments.add().segment = s
+    return settings
+
+
+def landmark(settings, site):
+    for lm in settings.landmarks:
+        if lm.site == site:
+            return lm
+    return None
+
+
+def segment(settings, seg):
+    for sg in settings.segments:
+        if sg.segment == seg:
+            return sg
+    return None
+
+
+def register():
+    for c in CLASSES:
+        bpy.utils.register_class(c)
+    bpy.types.Scene.anthropose = PointerProperty(type=AnthroposeSettings)
+
+
+def unregister():
+    del bpy.types.Scene.anthropose
+    for c in reversed(CLASSES):
+        bpy.utils.unregister_class(c)
