@@ -142,17 +142,53 @@ class Kinematics:
         pivots = P[self.proximal[self.dof_segment]]
         return P, R, axes, pivots
 
+    def evaluate_batch(self, lengths, angles, root):
+        """Batched :meth:`evaluate` with Jacobian data.
+
+        Parameters
+        ----------
+        lengths : ndarray, shape (B, 22)
+        angles : ndarray, shape (B, 41)
+        root : ndarray, shape (B, 3, 3)
+
+        Returns
+        -------
+        P : (B, 25, 3); R : (B, 22, 3, 3); axes, pivots : (B, 41, 3)
+        """
+        L = np.asarray(lengths, dtype=float)
+        B = L.shape[0]
+        Rd = rotation_matrix(np.broadcast_to(self.dof_axes, (B, N_DOF, 3)), angles)   # (B, 41, 3, 3)
+        P = np.zeros((B, N_SITES, 3))
+        R = np.empty((B, N_SEG, 3, 3))
+        axes = np.empty((B, N_DOF, 3))
+        for i in range(N_SEG):
+            p = self.parent[i]
+            Rc = root if p < 0 else R[:, p]
+            a, b = self.seg_dofs[i]
+            for k in range(a, b):
+                axes[:, k] = Rc @ self.dof_axes[k]
+                Rc = Rc @ Rd[:, k]
+            R[:, i] = Rc
+            P[:, self.distal[i]] = P[:, self.proximal[i]] + L[:, i, None] * (Rc @ self.rest[i])
+            if i == 3:
+                P[:, self.lc] = P[:, self.sp]
+                P[:, self.rc] = P[:, self.sp]
+        pivots = P[:, self.proximal[self.dof_segment]]
+        return P, R, axes, pivots
+
     def angle_jacobian(self, P, axes, pivots):
-        """dP/dθ, shape (41, 25, 3): ``w_k x (p - c_k)`` for downstream sites."""
-        J = np.cross(axes[:, None, :], P[None, :, :] - pivots[:, None, :])
+        """dP/dθ, shape (..., 41, 25, 3): ``w_k x (p - c_k)`` for downstream sites."""
+        J = np.cross(axes[..., :, None, :], P[..., None, :, :] - pivots[..., :, None, :])
         J *= self.dof_moved[:, :, None]
         return J
 
     def log_length_jacobian(self, lengths, R):
-        """dP/d(log L_type), shape (13, 25, 3), left/right sharing a type."""
-        vec = np.asarray(lengths)[:, None] * np.einsum("sij,sj->si", R, self.rest)   # (22, 3)
-        Jseg = self.length_moved[:, :, None] * vec[:, None, :]                             # (22, 25, 3)
-        return np.einsum("ts,sij->tij", self.type_matrix, Jseg)
+        """dP/d(log L_type), shape (..., 13, 25, 3), left/right sharing a type."""
+        vec = np.asarray(lengths)[..., :, None] * np.matmul(R, self.rest[:, :, None])[..., 0]   # (..., 22, 3)
+        Jseg = self.length_moved[:, :, None] * vec[..., :, None, :]                              # (..., 22, 25, 3)
+        shp = Jseg.shape
+        out = np.matmul(self.type_matrix, Jseg.reshape(shp[:-3] + (N_SEG, N_SITES * 3)))
+        return out.reshape(shp[:-3] + (self.n_types, N_SITES, 3))
 
 
 KINEMATICS = Kinematics()

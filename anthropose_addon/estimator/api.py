@@ -1,0 +1,265 @@
+"""``estimate()``: Algorithm 2 of the paper from a JSON-shaped observation.
+
+Step 1 (the clicks) comes in the observation; Step 2 is
+:func:`.anthropometry.initial_lengths`; Steps 3-4 are :mod:`.solver`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from functools import lru_cache
+
+import numpy as np
+
+from . import anthropometry as an
+from . import skeleton as sk
+from . import solver as so
+from .errors import AnthroposeError, ObservationError
+from .formats import ESTIMATE_FORMAT, Observation, parse_observation, projected_length
+from .kinematics import KINEMATICS as KIN
+from .limits import joint_limits
+
+__all__ = ["estimate", "METHODS", "MIN_SITES"]
+
+#: ``paper``: the full pipeline.  ``unconstrained``: the same minimisation
+#: from the population mean without the anthropometric constraints (no cadre
+#: selection, no ratio bands, lengths free within x0.6..x1.65).  ``taylor``:
+#: Taylor 2000: known (population-mean) lengths, the minimum feasible scale,
+#: every depth-sign combination, no optimisation.
+METHODS = ("paper", "unconstrained", "taylor")
+
+#: Fewer clicked sites than this cannot fix a scale, a rotation and a pose.
+MIN_SITES = 3
+
+_DEFAULTS = dict(method="paper", max_hypotheses=8, length_sigmas=2.0, ratio_sigmas=2.0,
+                 max_candidates=12, max_iter=60, warm_start=None, limit_margin_deg=0.0)
+
+
+@lru_cache(maxsize=None)
+def _statistics(population: str):
+    pop = an.load_population(population)
+    family = an.cadre_family(pop)
+    cover = an.covering_set(family)
+    stats = an.ratio_stats(family, cover.names)
+    rel_sd = an.length_sigma(pop) / pop.mean
+    return pop, family, cover, stats, rel_sd
+
+
+def _type_values(per_segment):
+    """One value per length type (its first segment's)."""
+    return np.array([per_segment[sk.segment_index(segs[0])] for _, segs in sk.LENGTH_TYPES])
+
+
+def _ratio_value(L, num, den):
+    idx = {s: i for i, s in enumerate(sk.SEGMENT_NAMES)}
+    return float(sum(L[idx[s]] for s in num) / sum(L[idx[s]] for s in den))
+
+
+def _check_options(opts):
+    unknown = set(opts) - set(_DEFAULTS)
+    if unknown:
+        raise AnthroposeError(f"unknown estimate option(s) {sorted(unknown)}; known: {sorted(_DEFAULTS)}")
+    o = dict(_DEFAULTS, **opts)
+    if o["method"] not in METHODS:
+        raise AnthroposeError(f"unknown method {o['method']!r}; choose one of {', '.join(METHODS)}")
+    if not (isinstance(o["max_hypotheses"], int) and o["max_hypotheses"] >= 1):
+        raise AnthroposeError("max_hypotheses must be a positive integer")
+    for k in ("length_sigmas", "ratio_sigmas"):
+        if not (isinstance(o[k], (int, float)) and o[k] > 0 and math.isfinite(o[k])):
+            raise AnthroposeError(f"{k} must be a positive number")
+    return o
+
+
+def _build_problem(obs: Observation, o, warnings):
+    pop, family, cover, stats, rel_sd = _statistics(obs.population)
+    method = o["method"]
+    cadre = None
+    if method == "paper":
+        projected = {seg: projected_length(obs.landmarks, seg) for seg in obs.parallel}
+        init = an.initial_lengths(projected, family)
+        warnings.extend(init.warnings)
+        L_mm = np.asarray(init.lengths, dtype=float)
+        cadre = {"index": int(init.model_index), "kind": init.model_kind,
+                 "distance": None if not math.isfinite(init.distance) else float(init.distance),
+                 "ratios_used": list(init.ratio_names)}
+    else:
+        L_mm = np.asarray(pop.mean, dtype=float)
+    L0 = L_mm / sk.model_stature(L_mm)
+    base = np.log(_type_values(L0))
+    if method == "paper":
+        half = o["length_sigmas"] * _type_values(rel_sd)
+    else:
+        half = np.full(len(base), 0.5)
+    log_bounds = np.column_stack([base - half, base + half])
+    lim = joint_limits()
+    margin = math.radians(o["limit_margin_deg"])
+    limits = np.column_stack([lim.lower - margin, lim.upper + margin])
+    ratios = []
+    if method == "paper":
+        idx = {s: i for i, s in enumerate(sk.SEGMENT_NAMES)}
+        for name, num, den, mu, sd in zip(stats.names, stats.numerators, stats.denominators, stats.mean, stats.sd):
+            r0 = _ratio_value(L0, num, den)
+            band = o["ratio_sigmas"] * sd / mu
+            ratios.append(([idx[s] for s in num], [idx[s] for s in den], math.log(r0) - band, math.log(r0) + band))
+    prob = so.Problem(sites=obs.sites, uv=np.array([obs.landmarks[s] for s in obs.sites]), lengths0=L0,
+                      log_bounds=log_bounds, limits=limits, ratios=ratios, forced=dict(obs.depth),
+                      parallel=tuple(obs.parallel))
+    return prob, cover, stats, cadre
+
+
+def _check_geometry(obs: Observation, warnings):
+    if len(obs.sites) < MIN_SITES:
+        raise ObservationError(
+            f"too few landmarks: {len(obs.sites)} clicked ({', '.join(obs.sites)}); click at least {MIN_SITES} sites, "
+            "e.g. both hips and a shoulder, plus the ends of the limbs you want posed")
+    pts = np.array([obs.landmarks[s] for s in obs.sites])
+    c = pts - pts.mean(axis=0)
+    sv = np.linalg.svd(c, compute_uv=False)
+    if sv[0] < 1e-9:
+        raise ObservationError("all landmarks are at one pixel: click each site where it is on the photo")
+    if sv[1] < 1e-3 * sv[0]:
+        warnings.append("all clicked sites lie on one line: the rotation about that line cannot be known; "
+                        "click sites off that line (e.g. both shoulders and both hips)")
+    # A left/right swap that makes the body impossible shows as crossed pairs.
+    for a, b in (("ls", "rs"), ("lh", "rh")):
+        pass  # handled by the fit: the cost tells; a warning is added after solving
+
+
+def _hypothesis_dict(h: so.Hypothesis, rank: int, stats) -> dict:
+    S = float(sk.model_stature(h.lengths))
+    L = h.lengths / S
+    P = h.sites / S
+    out = {
+        "rank": rank, "cost": h.cost, "rms_px": h.rms_px,
+        "sites": {s: [float(v) for v in P[i]] for i, s in enumerate(sk.SITES)},
+        "lengths": {s: float(L[i]) for i, s in enumerate(sk.SEGMENT_NAMES)},
+        "ratios": {n: _ratio_value(L, num, den) for n, num, den in zip(stats.names, stats.numerators, stats.denominators)},
+        "angles": {}, "frames": {}, "depth": {},
+        "camera": {"scale": h.scale * S, "translation": [float(v) for v in h.translation],
+                   "rotation": h.root.tolist()},
+    }
+    th = np.degrees(h.angles)
+    k = 0
+    for j in sk.JOINTS:
+        out["angles"][j.id] = [float(v) for v in th[k:k + len(j.dofs)]]
+        k += len(j.dofs)
+    for i, seg in enumerate(sk.SEGMENTS):
+        out["frames"][seg.id] = h.frames[i].tolist()
+        d = P[KIN.distal[i]] - P[KIN.proximal[i]]
+        n = float(np.linalg.norm(d))
+        ang = math.degrees(math.asin(max(-1.0, min(1.0, d[2] / n)))) if n > 0 else 0.0
+        out["depth"][seg.id] = "" if abs(ang) < 1.0 else ("toward" if ang > 0 else "away")
+    return out
+
+
+def _warm_vector(prob: so.Problem, hyp: dict):
+    """Parameter vector and reference rotation of a previous hypothesis."""
+    try:
+        R = np.array(hyp["camera"]["rotation"], dtype=float)
+        s = float(hyp["camera"]["scale"])
+        t = np.array(hyp["camera"]["translation"], dtype=float)
+        ang = np.concatenate([np.radians(np.asarray(hyp["angles"][j.id], dtype=float)) for j in sk.JOINTS])
+        L = np.array([hyp["lengths"][s_] for s_ in sk.SEGMENT_NAMES], dtype=float)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise AnthroposeError(f"warm_start is not a hypothesis of an anthropose.estimate/1: {exc}") from None
+    if R.shape != (3, 3) or ang.shape != (so.N_DOF,) or not np.all(np.isfinite(ang)) or s <= 0:
+        raise AnthroposeError("warm_start hypothesis has a malformed camera or angles")
+    x = np.zeros(so.N_PARAMS)
+    x[so.I_LOGS] = math.log(s)
+    x[so.I_TX], x[so.I_TY] = t
+    x[so.I_THETA] = np.clip(ang, prob.limits[:, 0], prob.limits[:, 1])
+    x[so.I_U] = np.log(_type_values(L) / _type_values(prob.lengths0))
+    return x, R
+
+
+def _flip_edges(prob: so.Problem, x, R, seg_id):
+    """Depth targets that keep every segment of a chain as it is but the flipped one."""
+    s = math.exp(x[so.I_LOGS])
+    edges = so.make_edges(prob, s)
+    L, P, *_ = so._pose(prob, x[None], R[None])
+    chain = None
+    targets = np.zeros(len(edges))
+    for k, e in enumerate(edges):
+        cur = P[0, e.j, 2] - P[0, e.i, 2]
+        targets[k] = math.copysign(e.dz, cur)
+        if e.body == seg_id:
+            chain = e.chain
+            targets[k] = prob.forced.get(seg_id, -np.sign(cur) or 1.0) * e.dz
+    if chain is None:
+        return None
+    keep = [k for k, e in enumerate(edges) if e.chain == chain]
+    return [edges[k] for k in keep], targets[keep], chain
+
+
+def estimate(observation, **options) -> dict:
+    """Estimate segment-length ratios and 3D pose from clicked landmarks.
+
+    Parameters
+    ----------
+    observation : dict
+        ``anthropose.observation/1`` (see ``docs/formats.md``): pixel
+        landmarks, segments marked parallel to the image plane, population,
+        optional forced depth signs.
+    method : {"paper", "unconstrained", "taylor"}
+        The pipeline, or one of the baselines (see :data:`METHODS`).
+    max_hypotheses : int
+        How many distinct solutions to return (default 8), best first.
+    warm_start : dict, optional
+        A hypothesis of a previous estimate of (nearly) the same
+        observation: skips Step 3 and refines from it (a dragged point, or
+        a flip when the observation's ``depth`` forces one segment).
+    length_sigmas, ratio_sigmas : float
+        Widths of the length bounds and covering-ratio bands, in population
+        standard deviations around the initial estimate (default 2).
+
+    Returns
+    -------
+    dict
+        ``anthropose.estimate/1``.
+
+    Raises
+    ------
+    AnthroposeError
+        On bad input (the message says what is wrong and how to fix it).
+    """
+    t_start = time.perf_counter()
+    o = _check_options(options)
+    obs = parse_observation(observation)
+    warnings = list(obs.warnings)
+    _check_geometry(obs, warnings)
+    prob, cover, stats, cadre = _build_problem(obs, o, warnings)
+    s0, s_min = so.initial_scale(prob, obs.parallel)
+    if o["method"] == "taylor":
+        s0 = s_min
+    warm = o["warm_start"]
+    if warm is not None:
+        x, R = _warm_vector(prob, warm)
+        flip = None
+        for seg, sign in obs.depth.items():
+            flip = _flip_edges(prob, x, R, seg)
+        hyps = [so.warm_solve(prob, x, R, flip_chain_edges=flip)]
+    else:
+        hyps = so.solve(prob, s0, max_hypotheses=o["max_hypotheses"], max_candidates=o["max_candidates"],
+                        optimise=o["method"] != "taylor", free_lengths=o["method"] != "taylor",
+                        max_iter=o["max_iter"])
+    if not hyps or not all(np.all(np.isfinite(h.sites)) for h in hyps):
+        raise AnthroposeError("the solver did not converge to a finite pose; check the landmarks for swapped sides")
+    out_h = [_hypothesis_dict(h, r, stats) for r, h in enumerate(hyps)]
+    best = out_h[0]
+    scale = best["camera"]["scale"]
+    if best["rms_px"] > max(3.0, 0.02 * scale):
+        warnings.append(
+            f"the best pose misses the clicks by {best['rms_px']:.1f} px RMS: check for swapped left/right "
+            "landmarks or a mis-clicked site")
+    return {
+        "format": ESTIMATE_FORMAT,
+        "method": o["method"],
+        "population": obs.population,
+        "covering_set": list(cover.names),
+        "cadre_model": cadre,
+        "dof_names": {j.id: [d.name for d in j.dofs] for j in sk.JOINTS},
+        "warnings": warnings,
+        "solve_ms": 1000.0 * (time.perf_counter() - t_start),
+        "hypotheses": out_h,
+    }

@@ -1,0 +1,696 @@
+"""Steps 3 and 4 of Algorithm 2: initial poses and the constrained minimisation.
+
+Camera (§3.3)
+    Scaled orthographic projection of camera-frame points (x right, y up,
+    z toward the camera): pixel ``u = tx + s x``, ``v = ty - s y``.  The
+    global rotation ``R0`` takes body-frame vectors to the camera frame.
+
+Parameters
+    One vector per hypothesis, ``x = [log s, tx, ty, r1, r2, r3, θ (41), u (13)]``:
+    the scale, the pixel of the waist, three rotations about the axes of a
+    reference rotation ``R_ref`` (so ``R0 = R_ref Rx(r1) Ry(r2) Rz(r3)`` stays
+    far from gimbal lock), the joint angles of :data:`skeleton.DOFS` and one
+    log-length offset per :data:`skeleton.LENGTH_TYPES` entry
+    (``L = L_init * exp(u)``): left and right share a length, so the
+    symmetry constraints of §4.3 hold exactly (ε = 0).
+
+Objective (§4.3)
+    Under orthography the paper's point-to-line distance between a model
+    site and the ray through its click is the image distance divided by the
+    scale, so we minimise the reprojection error in pixels, sum over the
+    clicked sites of ``|π(m_i) - m_i^p|^2``, subject to
+
+    * the joint limits (bounds on θ);
+    * each length within ``length_sigmas`` standard deviations of its
+      initial value (the paper's ``l_j - σ_j <= l_j <= l_j + σ_j``);
+    * each covering-set ratio within ``ratio_sigmas`` standard deviations of
+      its initial value (a hinge penalty, zero inside the band);
+    * a gauge residual ``mean(u) = 0``: image size fixes only ``s * L``,
+      so one global length scale is free and we pin it.
+
+    All residuals are zero at the true pose and lengths (up to that gauge)
+    when the true lengths are inside the bounds, so exact observations of a
+    subject make the truth a zero-cost point.
+
+Initial poses (§4.4)
+    For each pair of clicked sites on one rigid body (e.g. the ends of a
+    segment), the depth difference is ``±sqrt(D^2 - (d/s)^2)``, D the 3D
+    distance, d the image distance: the two intersections of the ray with
+    the sphere of §4.4.  The body is a tree, so the sign choices of
+    different limbs are independent given the torso: we enumerate the
+    torso's choices (seeded by a Kabsch fit of the rest torso), and for each
+    limb all 2^k choices of its own k segments, all at once in one batch
+    ("lanes"), fit each lane to its depth targets within the joint limits
+    (infeasible choices keep a large residual: this is the pruning), score
+    every limb option separately, and combine the best options of each limb
+    into whole-body candidates.  The work grows as torso seeds x 2^k for the
+    longest limb, not as 2^n for all n segments.
+
+The least-squares solver is a batched, bounded Levenberg-Marquardt written
+for this problem (all hypotheses are refined together as one numpy batch),
+with the analytic Jacobian of :mod:`.kinematics`.  scipy's
+``least_squares`` would solve one hypothesis per call with a Python loop
+around it; the batch is several times faster here.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import skeleton as sk
+from .kinematics import KINEMATICS as KIN, rotation_matrix
+
+__all__ = ["Problem", "Hypothesis", "solve", "N_PARAMS"]
+
+N_DOF = len(sk.DOFS)
+N_TYPES = len(sk.LENGTH_TYPES)
+I_LOGS, I_TX, I_TY = 0, 1, 2
+I_ROOT = slice(3, 6)
+I_THETA = slice(6, 6 + N_DOF)
+I_U = slice(6 + N_DOF, 6 + N_DOF + N_TYPES)
+N_PARAMS = 6 + N_DOF + N_TYPES
+
+_SITE = {s: i for i, s in enumerate(sk.SITES)}
+_DOF = {d: i for i, d in enumerate(sk.DOF_IDS)}
+_EYE3 = np.eye(3)
+
+# Rigid bodies (sites that keep their mutual distances whatever the pose) and
+# the limb ("chain") each belongs to.  0 = torso (root, waist), 1 = neck and
+# head, 2/3 = left/right arm with the clavicle, 4/5 = left/right leg.
+BODIES: tuple[tuple[str, tuple[str, ...], int], ...] = (
+    ("LT", ("wt", "lh", "rh"), 0), ("UT", ("wt", "sp"), 0),
+    ("NK", ("sp", "at"), 1), ("HD", ("at", "vx", "ly", "ry"), 1),
+    ("LC", ("sp", "ls"), 2), ("LUA", ("ls", "le"), 2), ("LLA", ("le", "lw"), 2), ("LHD", ("lw", "lhd"), 2),
+    ("RC", ("sp", "rs"), 3), ("RUA", ("rs", "re"), 3), ("RLA", ("re", "rw"), 3), ("RHD", ("rw", "rhd"), 3),
+    ("LUL", ("lh", "lk"), 4), ("LLL", ("lk", "la"), 4), ("LF", ("la", "lf"), 4),
+    ("RUL", ("rh", "rk"), 5), ("RLL", ("rk", "ra"), 5), ("RF", ("ra", "rf"), 5),
+)
+N_CHAINS = 6
+CHAIN_JOINTS = (("wt",), ("sp", "at"), ("lc", "ls", "le", "lw"), ("rc", "rs", "re", "rw"),
+                ("lh", "lk", "la"), ("rh", "rk", "ra"))
+# The chain a clicked site's image residual belongs to (the body it ends).
+SITE_CHAIN = {"wt": 0, "lh": 0, "rh": 0, "sp": 0, "at": 1, "vx": 1, "ly": 1, "ry": 1,
+              "ls": 2, "le": 2, "lw": 2, "lhd": 2, "rs": 3, "re": 3, "rw": 3, "rhd": 3,
+              "lk": 4, "la": 4, "lf": 4, "rk": 5, "ra": 5, "rf": 5}
+# Sites of the torso treated as one rigid body when seeding the global rotation.
+TORSO_SEED_SITES = ("wt", "lh", "rh", "sp", "ls", "rs")
+
+# Starting angles that keep hinge joints off their singular straight position.
+_START = {"le.flexion": 0.35, "re.flexion": 0.35, "lk.flexion": 0.25, "rk.flexion": 0.25}
+
+
+def _chain_dof_mask():
+    m = np.zeros((N_CHAINS, N_DOF), dtype=bool)
+    for c, joints in enumerate(CHAIN_JOINTS):
+        for j in joints:
+            for d in sk.joint(j).dofs:
+                m[c, _DOF[d.id]] = True
+    return m
+
+
+CHAIN_DOFS = _chain_dof_mask()
+
+
+@dataclass
+class Edge:
+    """Two clicked sites on one rigid body: their depth difference is ±dz."""
+
+    i: int
+    j: int
+    chain: int
+    body: str
+    dz: float          # magnitude of the depth difference (model units)
+    branch: bool       # True when both signs are worth trying
+    forced: int = 0    # +1/-1 when the user forced this segment's depth
+
+
+@dataclass
+class Problem:
+    """Everything the minimisation needs about one observation.
+
+    Parameters
+    ----------
+    sites : sequence of str
+        Clicked sites.
+    uv : ndarray, shape (n, 2)
+        Their pixel positions.
+    lengths0 : ndarray, shape (22,)
+        Initial segment lengths (stature units).
+    log_bounds : ndarray, shape (13, 2)
+        Absolute bounds on the log length of each length type.
+    limits : ndarray, shape (41, 2)
+        Joint-angle bounds, radians.
+    ratios : list of (num_segments, den_segments, lo, hi)
+        Covering-set ratio bands on log(num / den).
+    forced : dict[str, int]
+        Segment id -> +1 (distal toward the camera) / -1 (away).
+    parallel : tuple of str
+        Segments marked parallel to the image plane.
+    """
+
+    sites: tuple[str, ...]
+    uv: np.ndarray
+    lengths0: np.ndarray
+    log_bounds: np.ndarray
+    limits: np.ndarray
+    ratios: list = field(default_factory=list)
+    forced: dict = field(default_factory=dict)
+    parallel: tuple = ()
+    ratio_weight: float = 100.0
+    gauge_weight: float = 100.0
+    depth_weight: float = 1.0
+    forced_weight: float = 30.0
+
+    def __post_init__(self):
+        self.obs = np.array([_SITE[s] for s in self.sites], dtype=int)
+        self.uv = np.asarray(self.uv, dtype=float)
+        self.site_chain = np.array([SITE_CHAIN[s] for s in self.sites], dtype=int)
+        self.forced_pairs = []
+        for seg, sign in self.forced.items():
+            sg = sk.segment(seg)
+            self.forced_pairs.append((_SITE[sg.proximal], _SITE[sg.distal], int(sign)))
+
+
+# ---------------------------------------------------------------------------
+# Residuals and Jacobian, batched over hypotheses ("lanes")
+# ---------------------------------------------------------------------------
+
+def _root_rotation(R_ref, r):
+    """R0 = R_ref Rx(r1) Ry(r2) Rz(r3) and the three world axes, batched."""
+    B = r.shape[0]
+    Rx = rotation_matrix(np.broadcast_to([1.0, 0, 0], (B, 3)), r[:, 0])
+    Ry = rotation_matrix(np.broadcast_to([0, 1.0, 0], (B, 3)), r[:, 1])
+    Rz = rotation_matrix(np.broadcast_to([0, 0, 1.0], (B, 3)), r[:, 2])
+    A1 = R_ref
+    A2 = A1 @ Rx
+    A3 = A2 @ Ry
+    axes = np.stack([A1[:, :, 0], A2[:, :, 1], A3[:, :, 2]], axis=1)  # (B, 3, 3)
+    return A3 @ Rz, axes
+
+
+def _pose(prob: Problem, X, R_ref):
+    """Lengths, sites, frames and d(sites)/d(params) for a batch of parameter vectors."""
+    B = X.shape[0]
+    u = X[:, I_U]
+    L = prob.lengths0[None, :] * np.exp(u[:, KIN.type_of_segment])
+    R0, root_axes = _root_rotation(R_ref, X[:, I_ROOT])
+    P, R, axes, pivots = KIN.evaluate_batch(L, X[:, I_THETA], R0)
+    G = np.empty((B, N_PARAMS - 3, P.shape[1], 3))
+    G[:, 0:3] = np.cross(root_axes[:, :, None, :], P[:, None, :, :])
+    G[:, 3:3 + N_DOF] = KIN.angle_jacobian(P, axes, pivots)
+    G[:, 3 + N_DOF:] = KIN.log_length_jacobian(L, R)
+    return L, P, R, R0, G
+
+
+def residuals(prob: Problem, X, R_ref, edges=(), targets=None, with_image=True):
+    """Stacked residuals r (B, m) and Jacobian J (B, m, N_PARAMS).
+
+    Residual blocks, all in pixels: image (2 per clicked site), depth
+    targets (one per edge, initial-pose stage only), forced depth signs
+    (hinge), gauge, covering ratios (hinge).
+    """
+    B = X.shape[0]
+    s = np.exp(X[:, I_LOGS])
+    L, P, R, R0, G = _pose(prob, X, R_ref)
+    o = prob.obs
+    rs, js = [], []
+    if with_image:
+        n = len(o)
+        r_img = np.empty((B, n, 2))
+        r_img[:, :, 0] = X[:, None, I_TX] + s[:, None] * P[:, o, 0] - prob.uv[None, :, 0]
+        r_img[:, :, 1] = X[:, None, I_TY] - s[:, None] * P[:, o, 1] - prob.uv[None, :, 1]
+        J = np.zeros((B, n, 2, N_PARAMS))
+        J[:, :, 0, I_LOGS] = s[:, None] * P[:, o, 0]
+        J[:, :, 1, I_LOGS] = -s[:, None] * P[:, o, 1]
+        J[:, :, 0, I_TX] = 1.0
+        J[:, :, 1, I_TY] = 1.0
+        Go = G[:, :, o, :]                                   # (B, q, n, 3)
+        J[:, :, 0, 3:] = s[:, None, None] * np.moveaxis(Go[..., 0], 1, 2)
+        J[:, :, 1, 3:] = -s[:, None, None] * np.moveaxis(Go[..., 1], 1, 2)
+        rs.append(r_img.reshape(B, -1))
+        js.append(J.reshape(B, -1, N_PARAMS))
+    if len(edges):
+        ii = np.array([e.i for e in edges])
+        jj = np.array([e.j for e in edges])
+        w = prob.depth_weight
+        dz = P[:, jj, 2] - P[:, ii, 2]
+        r = w * s[:, None] * (dz - targets)
+        J = np.zeros((B, len(edges), N_PARAMS))
+        J[:, :, I_LOGS] = r
+        J[:, :, 3:] = w * s[:, None, None] * np.moveaxis(G[:, :, jj, 2] - G[:, :, ii, 2], 1, 2)
+        rs.append(r)
+        js.append(J)
+    if prob.forced_pairs:
+        ii = np.array([p[0] for p in prob.forced_pairs])
+        jj = np.array([p[1] for p in prob.forced_pairs])
+        sg = np.array([p[2] for p in prob.forced_pairs], dtype=float)
+        w = prob.forced_weight
+        val = sg[None] * (P[:, jj, 2] - P[:, ii, 2])
+        active = val < 0
+        r = np.where(active, w * s[:, None] * val, 0.0)
+        J = np.zeros((B, len(ii), N_PARAMS))
+        J[:, :, 3:] = (active * w * s[:, None] * sg[None])[:, :, None] * np.moveaxis(G[:, :, jj, 2] - G[:, :, ii, 2], 1, 2)
+        rs.append(r)
+        js.append(J)
+    # gauge: mean log-length offset is zero
+    r = prob.gauge_weight * X[:, I_U].mean(axis=1, keepdims=True)
+    J = np.zeros((B, 1, N_PARAMS))
+    J[:, 0, I_U] = prob.gauge_weight / N_TYPES
+    rs.append(r)
+    js.append(J)
+    if prob.ratios:
+        K = len(prob.ratios)
+        r = np.zeros((B, K))
+        J = np.zeros((B, K, N_PARAMS))
+        for k, (num, den, lo, hi) in enumerate(prob.ratios):
+            Ln = L[:, num].sum(axis=1)
+            Ld = L[:, den].sum(axis=1)
+            lr = np.log(Ln) - np.log(Ld)
+            viol = np.where(lr > hi, lr - hi, np.where(lr < lo, lr - lo, 0.0))
+            active = viol != 0
+            r[:, k] = prob.ratio_weight * viol
+            # d lr / d u_t = sum_{seg in num of type t} L_seg / Ln - (same for den)
+            dn = (L[:, num] / Ln[:, None]) @ KIN.type_matrix[:, num].T
+            dd = (L[:, den] / Ld[:, None]) @ KIN.type_matrix[:, den].T
+            J[:, k, I_U] = prob.ratio_weight * active[:, None] * (dn - dd)
+        rs.append(r)
+        js.append(J)
+    return np.concatenate(rs, axis=1), np.concatenate(js, axis=1)
+
+
+def levenberg_marquardt(fun, X, free, lo, hi, max_iter=40, tol=1e-10):
+    """Bounded Levenberg-Marquardt on a batch of independent problems.
+
+    Parameters
+    ----------
+    fun : callable
+        ``fun(X, lanes) -> (r (b, m), J (b, m, p))`` for the rows ``lanes``
+        of the batch (X has b rows).
+    X : ndarray, shape (B, p)
+        Starting points (modified copy returned).
+    free : ndarray of bool, shape (p,)
+        Parameters that may change.
+    lo, hi : ndarray, shape (p,) or (B, p)
+        Bounds; variables at a bound whose gradient points outward are held
+        for that step (a projected active-set step).
+
+    Returns
+    -------
+    X : ndarray, shape (B, p)
+    cost : ndarray, shape (B,)
+        Sum of squared residuals at X.
+    """
+    X = np.clip(np.array(X, dtype=float), lo, hi)
+    B, p = X.shape
+    r, J = fun(X, np.arange(B))
+    J[:, :, ~free] = 0.0
+    cost = np.einsum("bm,bm->b", r, r)
+    lam = np.full(B, 1e-3)
+    active = np.ones(B, dtype=bool)
+    eye = np.eye(p)
+    lo_b = np.broadcast_to(lo, X.shape)
+    hi_b = np.broadcast_to(hi, X.shape)
+    for _ in range(max_iter):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        Ja, ra = J[idx], r[idx]
+        Jt_ = Ja.transpose(0, 2, 1)
+        g = np.matmul(Jt_, ra[..., None])[..., 0]
+        H = np.matmul(Jt_, Ja)
+        Xa = X[idx]
+        hold = ((Xa <= lo_b[idx] + 1e-12) & (g > 0)) | ((Xa >= hi_b[idx] - 1e-12) & (g < 0)) | ~free[None, :]
+        g = np.where(hold, 0.0, g)
+        keep = ~hold
+        H = H * keep[:, :, None] * keep[:, None, :]
+        d = np.einsum("bpp->bp", H)
+        A = H + (lam[idx, None] * (d + 1e-9) + 1e-12)[:, :, None] * eye[None] + hold[:, :, None] * eye[None]
+        step = -np.linalg.solve(A, g[..., None])[..., 0]
+        Xt = np.clip(Xa + step, lo_b[idx], hi_b[idx])
+        rt, Jt = fun(Xt, idx)
+        Jt[:, :, ~free] = 0.0
+        ct = np.einsum("bm,bm->b", rt, rt)
+        ok = ct < cost[idx]
+        acc = idx[ok]
+        gain = cost[acc] - ct[ok]
+        X[acc], r[acc], J[acc], cost[acc] = Xt[ok], rt[ok], Jt[ok], ct[ok]
+        lam[acc] *= 0.3
+        lam[idx[~ok]] *= 8.0
+        done = np.zeros(B, dtype=bool)
+        done[acc] = gain <= tol * (1.0 + cost[acc])
+        done[idx[~ok]] = lam[idx[~ok]] > 1e8
+        active &= ~done
+    return X, cost
+
+
+# ---------------------------------------------------------------------------
+# Step 3: initial pose candidates
+# ---------------------------------------------------------------------------
+
+def _unproject(prob: Problem, s, t):
+    """Camera-frame (x, y) of the clicks for scale s and waist pixel t."""
+    return np.column_stack([(prob.uv[:, 0] - t[0]) / s, -(prob.uv[:, 1] - t[1]) / s])
+
+
+def _kabsch(A, B):
+    """Rotation R minimising |R A_i - B_i| over centred point sets (rows)."""
+    a = A - A.mean(0)
+    b = B - B.mean(0)
+    U, _, Vt = np.linalg.svd(b.T @ a)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    R = U @ D @ Vt
+    return R, float(np.sum((a @ R.T - b) ** 2))
+
+
+def _yaw(deg):
+    return rotation_matrix(np.array([[0, 1.0, 0]]), np.array([math.radians(deg)]))[0]
+
+
+def root_seeds(prob: Problem, s, t, max_seeds=4):
+    """Global rotations to start from: Kabsch fits of the rest torso to each
+    choice of depth signs among the clicked torso sites (§4.4 applied to the
+    rigid torso); or, with fewer than three usable torso sites, eight yaws."""
+    rest = sk.rest_sites(prob.lengths0)
+    names = [n for n in TORSO_SEED_SITES if n in prob.sites]
+    xy = _unproject(prob, s, t)
+    pos = {n: xy[prob.sites.index(n)] for n in names}
+    if len(names) >= 3:
+        A = np.array([rest[_SITE[n]] for n in names])
+        Q2 = np.array([pos[n] for n in names])
+        # Not collinear in the image and in the model.
+        if np.linalg.matrix_rank(Q2 - Q2.mean(0), tol=1e-3) >= 2:
+            parent = [None] + [int(np.argmin([np.linalg.norm(A[k] - A[m]) for m in range(k)])) for k in range(1, len(names))]
+            mags = []
+            for k in range(1, len(names)):
+                D = np.linalg.norm(A[k] - A[parent[k]])
+                d = np.linalg.norm(Q2[k] - Q2[parent[k]])
+                mags.append(math.sqrt(max(D * D - d * d, 0.0)))
+            fits = []
+            for signs in itertools.product((1.0, -1.0), repeat=len(names) - 1):
+                z = np.zeros(len(names))
+                for k in range(1, len(names)):
+                    z[k] = z[parent[k]] + signs[k - 1] * mags[k - 1]
+                R, err = _kabsch(A, np.column_stack([Q2, z]))
+                fits.append((err, R))
+            fits.sort(key=lambda f: f[0])
+            seeds = []
+            for err, R in fits:
+                if all(np.linalg.norm(R - S, ord="fro") > 0.5 for S in seeds):
+                    seeds.append(R)
+                if len(seeds) >= max_seeds:
+                    break
+            return seeds
+    return [_yaw(a) for a in (0, 180, 90, -90, 45, -45, 135, -135)][: max(max_seeds, 4) * 2]
+
+
+def make_edges(prob: Problem, s, branch_ratio=0.15):
+    """Depth-difference edges between clicked sites of each rigid body."""
+    rest = sk.rest_sites(prob.lengths0)
+    clicked = {n: prob.uv[k] for k, n in enumerate(prob.sites)}
+    edges = []
+    for body, members, chain in BODIES:
+        m = [n for n in members if n in clicked]
+        for a, b in zip(m, m[1:]):
+            D = float(np.linalg.norm(rest[_SITE[b]] - rest[_SITE[a]]))
+            d = float(np.linalg.norm(clicked[b] - clicked[a])) / s
+            dz = math.sqrt(max(D * D - d * d, 0.0))
+            parallel = body in prob.parallel
+            forced = 0
+            sg = sk.segment(body)
+            if body in prob.forced and (sg.proximal, sg.distal) in ((a, b), ("lc", b), ("rc", b)):
+                forced = prob.forced[body]
+            edges.append(Edge(_SITE[a], _SITE[b], chain, body, 0.0 if parallel else dz,
+                              branch=(not parallel and forced == 0 and dz > branch_ratio * D), forced=forced))
+    return edges
+
+
+def initial_scale(prob: Problem, parallel_segments):
+    """Scale s (pixels per model unit) before the minimisation.
+
+    From the segments marked parallel (Proposition 3.1: their image length
+    is s L), the median of h / L; never below the smallest scale at which
+    every clicked segment fits (Taylor 2000), or most depth solutions would
+    be imaginary.
+    """
+    clicked = {n: prob.uv[k] for k, n in enumerate(prob.sites)}
+    rest = sk.rest_sites(prob.lengths0)
+    fit_scales, par_scales = [], []
+    for body, members, _ in BODIES:
+        m = [n for n in members if n in clicked]
+        for a, b in zip(m, m[1:]):
+            D = float(np.linalg.norm(rest[_SITE[b]] - rest[_SITE[a]]))
+            if D <= 0:
+                continue
+            h = float(np.linalg.norm(clicked[b] - clicked[a]))
+            fit_scales.append(h / D)
+            if body in parallel_segments:
+                par_scales.append(h / D)
+    s_min = max(fit_scales) if fit_scales else 1.0
+    if par_scales:
+        return max(float(np.median(par_scales)), 0.97 * s_min), s_min
+    return s_min, s_min
+
+
+def initial_translation(prob: Problem):
+    clicked = {n: prob.uv[k] for k, n in enumerate(prob.sites)}
+    if "wt" in clicked:
+        return clicked["wt"].copy()
+    if "lh" in clicked and "rh" in clicked:
+        return 0.5 * (clicked["lh"] + clicked["rh"])
+    return prob.uv.mean(axis=0)
+
+
+def start_vector(s, t):
+    x = np.zeros(N_PARAMS)
+    x[I_LOGS] = math.log(s)
+    x[I_TX], x[I_TY] = t
+    for d, v in _START.items():
+        x[6 + _DOF[d]] = v
+    return x
+
+
+def bounds(prob: Problem, free_lengths=True):
+    lo = np.full(N_PARAMS, -np.inf)
+    hi = np.full(N_PARAMS, np.inf)
+    lo[I_THETA], hi[I_THETA] = prob.limits[:, 0], prob.limits[:, 1]
+    base = np.log(prob.lengths0[[KIN.type_of_segment.tolist().index(t) for t in range(N_TYPES)]])
+    if free_lengths:
+        lo[I_U] = prob.log_bounds[:, 0] - base
+        hi[I_U] = prob.log_bounds[:, 1] - base
+    else:
+        lo[I_U] = hi[I_U] = 0.0
+    lo[I_LOGS] = -30.0
+    hi[I_LOGS] = 30.0
+    return lo, hi
+
+
+@dataclass
+class Candidates:
+    X: np.ndarray          # (M, N_PARAMS)
+    R_ref: np.ndarray      # (M, 3, 3)
+    score: np.ndarray      # (M,) initial-pose stage cost
+    signs: list            # per candidate: tuple of edge signs
+
+
+def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=4, max_iter=30):
+    """Step 3 (§4.4): whole-body starting poses, best first."""
+    seeds = root_seeds(prob, s, t, max_seeds)
+    edges = make_edges(prob, s)
+    # Root-chain edge signs come from each seed; the other chains branch.
+    chain_edges = [[k for k, e in enumerate(edges) if e.chain == c and e.branch] for c in range(N_CHAINS)]
+    for c in range(1, N_CHAINS):
+        chain_edges[c] = chain_edges[c][:4]   # at most 16 options per limb
+    n_opt = [1] + [2 ** len(chain_edges[c]) for c in range(1, N_CHAINS)]
+    C = max(n_opt)
+    S = len(seeds)
+    B = S * C
+    R_ref = np.repeat(np.array(seeds), C, axis=0)
+    targets = np.zeros((B, len(edges)))
+    rest = sk.rest_sites(prob.lengths0)
+    for k, e in enumerate(edges):
+        if e.forced:
+            targets[:, k] = e.forced * e.dz
+        elif e.chain == 0 or not e.branch:
+            # the seed's own sign (torso) or the rest-pose sign (small depth)
+            for si, Rs in enumerate(seeds):
+                dz_seed = (Rs @ (rest[e.j] - rest[e.i]))[2]
+                targets[si * C:(si + 1) * C, k] = math.copysign(e.dz, dz_seed) if e.chain == 0 else 0.0
+    lane_option = np.zeros((B, N_CHAINS), dtype=int)
+    for c in range(1, N_CHAINS):
+        opts = (np.arange(B) % C) % n_opt[c]
+        lane_option[:, c] = opts
+        for bit, k in enumerate(chain_edges[c]):
+            sign = np.where((opts >> bit) & 1, -1.0, 1.0)
+            targets[:, k] = sign * edges[k].dz
+    X0 = np.tile(start_vector(s, t), (B, 1))
+    lo, hi = bounds(prob, free_lengths=False)
+    free = np.ones(N_PARAMS, dtype=bool)
+    free[I_LOGS] = False
+    free[I_U] = False
+
+    def fun(X, lanes):
+        return residuals(prob, X, R_ref[lanes], edges, targets[lanes])
+
+    X, _ = levenberg_marquardt(fun, X0, free, lo, hi, max_iter=max_iter)
+    r, _ = fun(X, np.arange(B))
+    # Per-chain costs of every lane.
+    n = len(prob.obs)
+    r_img = r[:, :2 * n].reshape(B, n, 2)
+    r_edge = r[:, 2 * n:2 * n + len(edges)]
+    chain_cost = np.zeros((B, N_CHAINS))
+    for c in range(N_CHAINS):
+        chain_cost[:, c] = (r_img[:, prob.site_chain == c] ** 2).sum(axis=(1, 2))
+        ks = [k for k, e in enumerate(edges) if e.chain == c]
+        if ks:
+            chain_cost[:, c] += (r_edge[:, ks] ** 2).sum(axis=1)
+    # Best lane for every (seed, chain, option), then combine options.
+    cands = []
+    for si in range(S):
+        lanes = np.arange(si * C, (si + 1) * C)
+        root_lane = lanes[np.argmin(chain_cost[lanes, 0])]
+        per_chain = []
+        for c in range(1, N_CHAINS):
+            opts = []
+            for o in range(n_opt[c]):
+                ls = lanes[lane_option[lanes, c] == o]
+                b = ls[np.argmin(chain_cost[ls, c])]
+                opts.append((chain_cost[b, c], b, o))
+            opts.sort()
+            per_chain.append(opts[:3])
+        for combo in itertools.product(*per_chain):
+            total = chain_cost[root_lane, 0] + sum(o[0] for o in combo)
+            cands.append((total, si, root_lane, combo))
+    cands.sort(key=lambda c: c[0])
+    cands = cands[:max_candidates]
+    Xc = np.empty((len(cands), N_PARAMS))
+    Rc = np.empty((len(cands), 3, 3))
+    score = np.empty(len(cands))
+    signs = []
+    for m, (total, si, root_lane, combo) in enumerate(cands):
+        x = X[root_lane].copy()
+        for c, (_, b, _) in enumerate(combo, start=1):
+            x[I_THETA][CHAIN_DOFS[c]] = X[b, I_THETA][CHAIN_DOFS[c]]
+        Xc[m] = x
+        Rc[m] = R_ref[root_lane]
+        score[m] = total
+        signs.append((si,) + tuple(o[2] for o in combo))
+    return Candidates(Xc, Rc, score, signs)
+
+
+# ---------------------------------------------------------------------------
+# Step 4: the constrained minimisation
+# ---------------------------------------------------------------------------
+
+@dataclass
+class Hypothesis:
+    """One solution: parameters, derived geometry and its cost."""
+
+    x: np.ndarray
+    R_ref: np.ndarray
+    cost: float
+    lengths: np.ndarray = None   # (22,) model units before normalisation
+    sites: np.ndarray = None     # (25, 3) camera frame, model units
+    frames: np.ndarray = None    # (22, 3, 3)
+    root: np.ndarray = None      # (3, 3)
+    rms_px: float = 0.0
+
+    @property
+    def scale(self):
+        return float(math.exp(self.x[I_LOGS]))
+
+    @property
+    def translation(self):
+        return self.x[[I_TX, I_TY]].copy()
+
+    @property
+    def angles(self):
+        return self.x[I_THETA].copy()
+
+
+def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter=60):
+    """Step 4 (§4.3): minimise the reprojection error subject to the constraints."""
+    lo, hi = bounds(prob, free_lengths)
+    free = np.ones(N_PARAMS, dtype=bool)
+    free[I_LOGS] = free_scale
+    free[I_U] = free_lengths
+
+    def fun(Z, lanes):
+        return residuals(prob, Z, R_ref[lanes])
+
+    return levenberg_marquardt(fun, X, free, lo, hi, max_iter=max_iter)
+
+
+def describe(prob: Problem, X, R_ref, cost):
+    """Turn refined parameter vectors into :class:`Hypothesis` objects."""
+    L, P, R, R0, _ = _pose(prob, X, R_ref)
+    s = np.exp(X[:, I_LOGS])
+    out = []
+    for b in range(X.shape[0]):
+        pred = np.column_stack([X[b, I_TX] + s[b] * P[b, prob.obs, 0], X[b, I_TY] - s[b] * P[b, prob.obs, 1]])
+        rms = float(np.sqrt(np.mean(np.sum((pred - prob.uv) ** 2, axis=1))))
+        out.append(Hypothesis(X[b].copy(), R_ref[b].copy(), float(cost[b]), L[b].copy(), P[b].copy(),
+                              R[b].copy(), R0[b].copy(), rms))
+    return out
+
+
+def depth_signature(h: Hypothesis, min_sin=0.1):
+    """Signs of the depth of every segment that is far enough from the image plane."""
+    sig = []
+    for k, seg in enumerate(sk.SEGMENTS):
+        d = h.sites[KIN.distal[k]] - h.sites[KIN.proximal[k]]
+        n = np.linalg.norm(d)
+        sig.append(0 if n == 0 or abs(d[2]) < min_sin * n else int(np.sign(d[2])))
+    return np.array(sig)
+
+
+def distinct(hyps, max_hypotheses, rel_cost=1e-6):
+    """Best first, dropping near-duplicates (same pose within 1 % of stature)."""
+    hyps = sorted(hyps, key=lambda h: h.cost)
+    kept = []
+    for h in hyps:
+        dup = False
+        for k in kept:
+            if np.max(np.abs(h.sites - k.sites)) < 0.01 * sk.model_stature(k.lengths):
+                dup = True
+                break
+        if not dup:
+            kept.append(h)
+        if len(kept) >= max_hypotheses:
+            break
+    return kept
+
+
+def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True, free_lengths=True,
+          max_iter=60):
+    """Steps 3-4 for one problem.  Returns hypotheses, best first."""
+    t0 = initial_translation(prob)
+    cand = initial_poses(prob, s0, t0, max_candidates=max(max_candidates, max_hypotheses))
+    if optimise:
+        X, cost = refine(prob, cand.X, cand.R_ref, free_lengths=free_lengths, max_iter=max_iter)
+    else:
+        X = cand.X
+        r, _ = residuals(prob, X, cand.R_ref)
+        cost = np.einsum("bm,bm->b", r, r)
+    return distinct(describe(prob, X, cand.R_ref, cost), max_hypotheses)
+
+
+def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_chain_edges=None):
+    """Re-solve from a previous hypothesis (a dragged landmark, a flipped segment)."""
+    X = np.asarray(x, dtype=float)[None, :]
+    R = np.asarray(R_ref, dtype=float)[None]
+    if flip_chain_edges is not None:
+        edges, targets, chain = flip_chain_edges
+        lo, hi = bounds(prob, free_lengths=False)
+        free = np.zeros(N_PARAMS, dtype=bool)
+        free[I_THETA] = CHAIN_DOFS[chain]
+
+        def fun(Z, lanes):
+            return residuals(prob, Z, R, edges, targets[None, :])
+
+        X, _ = levenberg_marquardt(fun, X, free, lo, hi, max_iter=max_iter)
+    X, cost = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter)
+    return describe(prob, X, R, cost)[0]
