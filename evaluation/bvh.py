@@ -1,0 +1,278 @@
+"""A small BVH reader and a retargeting of CMU mocap frames onto our stick model through bone directions.
+
+Retargeting: for one frame we compute the global direction of each mapped bone in the BVH (e.g. the left upper
+arm = LeftShoulder -> LeftElbow), then fit our 41 joint angles plus a global rotation so that our segments point
+the same way (least squares on unit-vector differences with ``kinematics.forward``, bounded by the joint limits,
+with a small pull toward the rest pose for what directions cannot see: forearm pronation, head axial rotation).
+Only directions are used, so the subject keeps its own lengths.
+
+The cgspeed CMU BVH files lack the thorax bone (../shared/data/PROVENANCE-mocap-2d.md): the neck and the
+clavicles sit ~13 cm too low.  Directions of the *intact* bones are still right, so the neck and the clavicle
+directions are taken from their own bones (lowerneck -> Head, LeftCollar -> LeftShoulder), never from
+Chest2 -> Head, and the upper torso from Hips -> Chest2.  Lengths of the BVH skeleton are never used.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from anthropose_addon.estimator import skeleton as sk
+
+__all__ = ["BvhJoint", "Bvh", "read_bvh", "global_positions", "MAPPINGS", "bone_directions", "MocapLibrary",
+           "retarget"]
+
+
+@dataclass
+class BvhJoint:
+    name: str
+    parent: int
+    offset: np.ndarray
+    channels: list[str] = field(default_factory=list)
+    channel_start: int = 0
+
+
+@dataclass
+class Bvh:
+    joints: list[BvhJoint]
+    frames: np.ndarray  # (n_frames, n_channels)
+    frame_time: float
+    path: str = ""
+
+    def index(self, name: str) -> int:
+        for i, j in enumerate(self.joints):
+            if j.name == name:
+                return i
+        raise KeyError(f"{self.path}: no joint {name!r}")
+
+
+def read_bvh(path) -> Bvh:
+    """Parse a BVH file: hierarchy (End Sites become joints named ``<parent>_end``) and motion."""
+    text = Path(path).read_text()
+    head, _, motion = text.partition("MOTION")
+    tok = head.split()
+    joints: list[BvhJoint] = []
+    stack: list[int] = []
+    nch = 0
+    i = 0
+    pending = None
+    while i < len(tok):
+        t = tok[i]
+        if t in ("ROOT", "JOINT"):
+            pending = BvhJoint(tok[i + 1], stack[-1] if stack else -1, np.zeros(3))
+            i += 2
+        elif t == "End":
+            parent = stack[-1]
+            pending = BvhJoint(joints[parent].name + "_end", parent, np.zeros(3))
+            i += 2
+        elif t == "{":
+            joints.append(pending)
+            stack.append(len(joints) - 1)
+            i += 1
+        elif t == "}":
+            stack.pop()
+            i += 1
+        elif t == "OFFSET":
+            joints[stack[-1]].offset = np.array([float(x) for x in tok[i + 1:i + 4]])
+            i += 4
+        elif t == "CHANNELS":
+            n = int(tok[i + 1])
+            j = joints[stack[-1]]
+            j.channels = tok[i + 2:i + 2 + n]
+            j.channel_start = nch
+            nch += n
+            i += 2 + n
+        else:
+            i += 1
+    lines = motion.strip().splitlines()
+    n_frames = int(lines[0].split(":")[1])
+    ft = float(lines[1].split(":")[1])
+    data = np.array([[float(x) for x in ln.split()] for ln in lines[2:2 + n_frames] if ln.strip()])
+    if data.shape[1] != nch:
+        raise ValueError(f"{path}: {data.shape[1]} values per frame, hierarchy declares {nch} channels")
+    return Bvh(joints, data, ft, str(path))
+
+
+def _axis_rot(axis: str, deg: np.ndarray) -> np.ndarray:
+    t = np.radians(deg)
+    c, s = np.cos(t), np.sin(t)
+    R = np.zeros(t.shape + (3, 3))
+    a = "XYZ".index(axis)
+    b, d = [k for k in range(3) if k != a]
+    R[..., a, a] = 1
+    R[..., b, b] = c
+    R[..., d, d] = c
+    R[..., b, d] = -s
+    R[..., d, b] = s
+    if axis == "Y":  # keep the right-handed sign for Y (z -> x)
+        R[..., b, d] = s
+        R[..., d, b] = -s
+    return R
+
+
+def global_positions(bvh: Bvh, frames=None) -> np.ndarray:
+    """Global joint positions (n_frames, n_joints, 3), BVH units and axes."""
+    F = bvh.frames if frames is None else bvh.frames[np.atleast_1d(frames)]
+    n = len(F)
+    Rg = np.zeros((len(bvh.joints), n, 3, 3))
+    P = np.zeros((len(bvh.joints), n, 3))
+    for k, j in enumerate(bvh.joints):
+        R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+        pos = np.zeros((n, 3))
+        for c, name in enumerate(j.channels):
+            v = F[:, j.channel_start + c]
+            if name.endswith("rotation"):
+                R = R @ _axis_rot(name[0].upper(), v)
+            elif name.endswith("position"):
+                pos[:, "XYZ".index(name[0].upper())] = v
+        if j.parent < 0:
+            P[k] = j.offset + pos
+            Rg[k] = R
+        else:
+            P[k] = P[j.parent] + np.einsum("nij,j->ni", Rg[j.parent], j.offset)
+            Rg[k] = Rg[j.parent] @ R
+    return np.transpose(P, (1, 0, 2))
+
+
+#: Our segment -> (BVH start joint, BVH end joint) per skeleton family.  "LHP" stands for the hip line
+#: (right hip -> left hip), which fixes the pelvis orientation.
+MAPPINGS: dict[str, dict[str, tuple[str, str]]] = {
+    "cmu_3dsmax": {
+        "LHP": ("RightHip", "LeftHip"),
+        "UT": ("Hips", "Chest2"), "NK": ("lowerneck", "Head"), "HD": ("Head", "Head_end"),
+        "LC": ("LeftCollar", "LeftShoulder"), "RC": ("RightCollar", "RightShoulder"),
+        "LUA": ("LeftShoulder", "LeftElbow"), "RUA": ("RightShoulder", "RightElbow"),
+        "LLA": ("LeftElbow", "LeftWrist"), "RLA": ("RightElbow", "RightWrist"),
+        "LHD": ("LeftWrist", "LFingers"), "RHD": ("RightWrist", "RFingers"),
+        "LUL": ("LeftHip", "LeftKnee"), "RUL": ("RightHip", "RightKnee"),
+        "LLL": ("LeftKnee", "LeftAnkle"), "RLL": ("RightKnee", "RightAnkle"),
+        "LF": ("LeftAnkle", "LeftToe_end"), "RF": ("RightAnkle", "RightToe_end"),
+    },
+    "cmu_daz": {
+        "LHP": ("rThigh", "lThigh"),
+        "UT": ("abdomen", "neck"), "NK": ("neck", "head"), "HD": ("head", "head_end"),
+        "LC": ("lCollar", "lShldr"), "RC": ("rCollar", "rShldr"),
+        "LUA": ("lShldr", "lForeArm"), "RUA": ("rShldr", "rForeArm"),
+        "LLA": ("lForeArm", "lHand"), "RLA": ("rForeArm", "rHand"),
+        "LHD": ("lHand", "lMid1"), "RHD": ("rHand", "rMid1"),
+        "LUL": ("lThigh", "lShin"), "RUL": ("rThigh", "rShin"),
+        "LLL": ("lShin", "lFoot"), "RLL": ("rShin", "rFoot"),
+        "LF": ("lFoot", "lFoot_end"), "RF": ("rFoot", "rFoot_end"),
+    },
+}
+
+
+def family_of(bvh: Bvh) -> str:
+    names = {j.name for j in bvh.joints}
+    if "Chest2" in names:
+        return "cmu_3dsmax"
+    if "abdomen" in names:
+        return "cmu_daz"
+    raise ValueError(f"{bvh.path}: unknown BVH skeleton (neither CMU 3dsMax nor DAZ joint names)")
+
+
+def bone_directions(bvh: Bvh, frames=None) -> tuple[list[str], np.ndarray]:
+    """Unit directions (n_frames, n_mapped, 3) of the mapped bones; our segment ids in that order."""
+    fam = MAPPINGS[family_of(bvh)]
+    segs, pairs = [], []
+    for seg, (a, b) in fam.items():
+        try:
+            pairs.append((bvh.index(a), bvh.index(b)))
+            segs.append(seg)
+        except KeyError:
+            continue
+    P = global_positions(bvh, frames)
+    D = np.stack([P[:, b] - P[:, a] for a, b in pairs], axis=1)
+    D /= np.maximum(np.linalg.norm(D, axis=-1, keepdims=True), 1e-12)
+    return segs, D
+
+
+def _rotvec_to_matrix(v):
+    th = float(np.linalg.norm(v))
+    if th < 1e-12:
+        return np.eye(3)
+    k = v / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * K @ K
+
+
+def _matrix_to_rotvec(R):
+    c = max(-1.0, min(1.0, (np.trace(R) - 1) / 2))
+    th = math.acos(c)
+    if th < 1e-9:
+        return np.zeros(3)
+    if abs(th - math.pi) < 1e-6:
+        w, V = np.linalg.eigh((R + np.eye(3)) / 2)
+        return V[:, -1] * th
+    return th / (2 * math.sin(th)) * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+
+
+def _kabsch(A, B):
+    """Rotation R minimising sum ||R a - b||^2 for rows of A, B."""
+    U, _, Vt = np.linalg.svd(B.T @ A)
+    d = np.sign(np.linalg.det(U @ Vt))
+    return U @ np.diag([1, 1, d]) @ Vt
+
+
+def retarget(segs: list[str], dirs: np.ndarray, lengths_st, limits, forward, reg: float = 0.05):
+    """Fit (41,) angles and a root rotation so our segments point along ``dirs`` (n_mapped, 3) in BVH axes.
+
+    Returns ``(angles, root, rms_deg)``; ``rms_deg`` is the RMS angle between fitted and target bone directions.
+    """
+    from scipy.optimize import least_squares
+
+    rest = {s.id: sk.REST_DIRECTION[s.id] for s in sk.SEGMENTS}
+    # the root: align the rest hip line and upper torso with the targets
+    k_hp, k_ut = segs.index("LHP"), segs.index("UT")
+    R0 = _kabsch(np.array([rest["LHP"], rest["UT"]]), np.array([dirs[k_hp], dirs[k_ut]]))
+    idx = [(sk.site_index(sk.segment(s).proximal), sk.site_index(sk.segment(s).distal)) for s in segs]
+    lo, hi = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
+    L = np.asarray(lengths_st, float)
+
+    def model_dirs(x):
+        P = forward(L, x[3:], _rotvec_to_matrix(x[:3]))
+        D = np.array([P[b] - P[a] for a, b in idx])
+        return D / np.maximum(np.linalg.norm(D, axis=1, keepdims=True), 1e-12)
+
+    def res(x):
+        return np.concatenate([(model_dirs(x) - dirs).ravel(), reg * x[3:]])
+
+    x0 = np.concatenate([_matrix_to_rotvec(R0), np.clip(np.zeros_like(lo), lo, hi)])
+    span = hi - lo
+    x0[3:] = np.clip(x0[3:], lo + 1e-6 * span, hi - 1e-6 * span)
+    r = least_squares(res, x0, bounds=(np.r_[-np.inf * np.ones(3), lo], np.r_[np.inf * np.ones(3), hi]),
+                      max_nfev=200, xtol=1e-6, ftol=1e-6)
+    D = model_dirs(r.x)
+    ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", D, dirs), -1, 1)))
+    return r.x[3:], _rotvec_to_matrix(r.x[:3]), float(np.sqrt(np.mean(ang ** 2)))
+
+
+class MocapLibrary:
+    """The clips of some folders, read lazily; ``sample`` picks a clip and a frame and retargets it."""
+
+    def __init__(self, folders, limits, forward, clips=()):
+        self.files = []
+        for f in folders:
+            self.files += sorted(Path(f).glob("*.bvh"))
+        if clips:
+            want = set(clips)
+            self.files = [p for p in self.files if p.stem in want or p.name in want]
+        if not self.files:
+            raise FileNotFoundError(f"no BVH files in {', '.join(map(str, folders))}")
+        self.limits, self.forward = limits, forward
+        self._cache: dict[int, tuple[list[str], np.ndarray]] = {}
+
+    def directions(self, k):
+        if k not in self._cache:
+            self._cache[k] = bone_directions(read_bvh(self.files[k]))
+        return self._cache[k]
+
+    def sample(self, rng, lengths_st):
+        k = int(rng.integers(len(self.files)))
+        segs, D = self.directions(k)
+        f = int(rng.integers(len(D)))
+        angles, root, rms = retarget(segs, D[f], lengths_st, self.limits, self.forward)
+        return f"{self.files[k].parent.name}/{self.files[k].stem}", f, angles, root, rms

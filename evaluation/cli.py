@@ -1,0 +1,54 @@
+"""``python -m evaluation run render_configs/<name>.toml [--out DIR] [--workers N] [--trials N] [--fresh]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .config import ConfigError, load_config
+
+__all__ = ["main"]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m evaluation", description="Anthropose evaluation harness")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run a config and write reports/<name>/")
+    r.add_argument("config")
+    r.add_argument("--out", help="output folder (default: <output_dir>/<name>)")
+    r.add_argument("--workers", type=int, help="worker processes (default: the config's, 0 = all cores)")
+    r.add_argument("--trials", type=int, help="override the number of trials")
+    r.add_argument("--fresh", action="store_true", help="ignore finished trials of an earlier run")
+    c = sub.add_parser("check", help="validate a config and exit")
+    c.add_argument("config")
+    a = p.parse_args(argv)
+    try:
+        cfg = load_config(a.config)
+        if a.cmd == "run":
+            if a.trials is not None:
+                if a.trials < 1:
+                    raise ConfigError("'--trials' must be >= 1")
+                cfg["trials"] = a.trials
+                cfg["render"]["images"] = min(cfg["render"]["images"], a.trials)
+            if a.fresh:
+                cfg["resume"] = False
+    except ConfigError as e:
+        print(f"config error: {e}", file=sys.stderr)
+        return 2
+    if a.cmd == "check":
+        print(f"{a.config}: ok")
+        return 0
+    from .runner import run
+    res = run(cfg, out=a.out, workers=a.workers)
+    for m, s in res["summary"].items():
+        print(f"{m:14s} answered {s['answered']}/{s['trials']}  "
+              f"ratio PE {_f(s['ratio_pe'])}  angle err {_f(s['angle_error_deg'])} deg  "
+              f"PA-MPJPE {_f(s['pa_mpjpe_pct'])} % ({_f(s['pa_mpjpe_mm'])} mm)  rms {_f(s['rms_px'])} px  "
+              f"solve {_f(s['solve_ms'])} ms")
+    return 0
+
+
+def _f(d):
+    if d is None or d.get("median") is None:
+        return "n/a"
+    return f"{d['median']:.2f}/{d['p90']:.2f}"

@@ -1,0 +1,275 @@
+"""Run configurations: TOML read with :mod:`tomllib`, validated strictly before any work.
+
+Every key is declared in :data:`SCHEMA` with its type, default and allowed range; an unknown key, a value of the
+wrong type or an impossible range raises :class:`ConfigError` naming the key (``camera.azimuth_deg``), so a typo
+never silently falls back to a default.  The validated config is a plain nested dict with every default filled in.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+
+__all__ = ["ConfigError", "SCHEMA", "load_config", "validate", "config_hash", "REPO"]
+
+REPO = Path(__file__).resolve().parents[1]
+
+METHODS = ("paper", "taylor", "unconstrained")
+POPULATIONS = ("ansur2", "ansur2-male", "ansur2-female")
+
+
+class ConfigError(ValueError):
+    """A config that cannot be run; the message names the key."""
+
+
+# key: (types, default, check) ; check(value) -> error string or None
+def _num(lo=None, hi=None, lo_open=False, integer=False):
+    def check(v):
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            return f"must be {'>' if lo_open else '>='} {lo}"
+        if hi is not None and v > hi:
+            return f"must be <= {hi}"
+        return None
+    return check
+
+
+def _range(lo, hi):
+    def check(v):
+        if len(v) != 2:
+            return "must be a [min, max] pair"
+        if v[0] > v[1]:
+            return f"min {v[0]} is greater than max {v[1]}"
+        if v[0] < lo or v[1] > hi:
+            return f"must lie within [{lo}, {hi}]"
+        return None
+    return check
+
+
+def _choice(*options):
+    def check(v):
+        return None if v in options else f"must be one of {', '.join(map(repr, options))}"
+    return check
+
+
+def _pair_pos(v):
+    if len(v) != 2 or any(int(x) != x or x < 16 for x in v):
+        return "must be [width, height] in pixels, each an integer >= 16"
+    return None
+
+
+def _methods(v):
+    if not v:
+        return "must name at least one method"
+    bad = [m for m in v if m not in METHODS]
+    if bad:
+        return f"unknown method {bad[0]!r}; choose from {', '.join(METHODS)}"
+    if len(set(v)) != len(v):
+        return "lists a method twice"
+    return None
+
+
+def _noise(v):
+    vals = v if isinstance(v, list) else [v]
+    if not vals:
+        return "must be a number or a non-empty list of numbers"
+    for x in vals:
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            return "must be a number or a list of numbers"
+        if x < 0 or x > 100:
+            return "each sigma must lie within [0, 100] pixels"
+    return None
+
+
+def _sites(v):
+    from anthropose_addon.estimator import skeleton
+    for s in v:
+        if s not in skeleton.SITES:
+            return f"unknown site {s!r}"
+        if s in ("pv", "lc", "rc"):
+            return f"site {s!r} cannot be clicked (pv is not a landmark; lc/rc sit at sp: give sp)"
+    return None
+
+
+def _segments(v):
+    from anthropose_addon.estimator import skeleton
+    for s in v:
+        if s not in skeleton.SEGMENT_NAMES:
+            return f"unknown segment {s!r}"
+    return None
+
+
+def _datasets(v):
+    for s in v:
+        if s not in ("lsp", "coco"):
+            return f"unknown dataset {s!r}; choose from 'lsp', 'coco'"
+    if not v:
+        return "must name at least one dataset"
+    return None
+
+
+NUM = (int, float)
+SCHEMA: dict = {
+    "name": (str, None, None),
+    "description": (str, "", None),
+    "mode": (str, "synthetic", _choice("synthetic", "real2d")),
+    "trials": (int, 100, _num(1, 1_000_000)),
+    "seed": (int, 0, _num(0)),
+    "workers": (int, 0, _num(0, 256)),
+    "population": (str, "ansur2", _choice(*POPULATIONS)),
+    "output_dir": (str, "reports", None),
+    "resume": (bool, True, None),
+    "data_dir": (str, "../shared/data", None),
+    "subjects": {
+        "kind": (str, "sampled", _choice("cadre", "sampled")),
+        "max_mahalanobis": (NUM, 3.0, _num(0.0, 20.0, lo_open=True)),
+        "stature_mm": (NUM, 0.0, _num(0.0, 3000.0)),
+    },
+    "poses": {
+        "kind": (str, "uniform", _choice("uniform", "mocap", "table6", "rest")),
+        "range_scale": (NUM, 1.0, _num(0.0, 1.0, lo_open=True)),
+        "self_intersection": (bool, True, None),
+        "max_attempts": (int, 5000, _num(1, 10_000_000)),
+        "jitter_deg": (NUM, 0.0, _num(0.0, 90.0)),
+        "mocap_dirs": (list, ["mocap/cmu_bvh_3dsmax"], None),
+        "clips": (list, [], None),
+    },
+    "camera": {
+        "azimuth_deg": (list, [-180.0, 180.0], _range(-360, 360)),
+        "elevation_deg": (list, [-20.0, 20.0], _range(-90, 90)),
+        "roll_deg": (list, [-5.0, 5.0], _range(-180, 180)),
+        "image": (list, [640, 480], _pair_pos),
+        "margin_px": (NUM, 32.0, _num(0.0, 10_000.0)),
+    },
+    "observation": {
+        "noise_px": ((int, float, list), 1.0, _noise),
+        "sites": (list, [], _sites),
+        "occlusion": (NUM, 0.0, _num(0.0, 0.9)),
+        "never_occlude": (list, ["wt"], _sites),
+    },
+    "parallel": {
+        "threshold_deg": (NUM, 15.0, _num(0.0, 90.0)),
+        "segments": (list, [], _segments),
+    },
+    "render": {
+        "images": (int, 0, _num(0, 10_000)),
+        "engine": (str, "BLENDER_WORKBENCH", _choice("BLENDER_WORKBENCH", "CYCLES", "BLENDER_EEVEE_NEXT", "BLENDER_EEVEE")),
+        "scale": (NUM, 0.5, _num(0.05, 4.0)),
+        "samples": (int, 8, _num(1, 4096)),
+        "body_mesh": (bool, True, None),
+        "stature_m": (NUM, 1.75, _num(0.3, 3.0, lo_open=True)),
+    },
+    "estimator": {
+        "methods": (list, ["paper"], _methods),
+        "max_hypotheses": (int, 8, _num(1, 64)),
+        "options": (dict, {}, None),
+        "timeout_s": (NUM, 120.0, _num(0.0, 3600.0, lo_open=True)),
+    },
+    "real2d": {
+        "datasets": (list, ["lsp", "coco"], _datasets),
+        "lsp_limit": (int, 2000, _num(0, 2000)),
+        "derive_sites": (bool, True, None),
+        "threshold_deg": (NUM, 20.0, _num(0.0, 90.0)),
+        "plausible_quantile": (NUM, 0.99, _num(0.5, 0.99999)),
+        "photo_image_id": (int, 785, _num(0)),
+    },
+}
+
+
+def _type_name(t):
+    if isinstance(t, tuple):
+        return " or ".join(x.__name__ for x in t)
+    return t.__name__
+
+
+def _validate(raw: dict, schema: dict, prefix: str) -> dict:
+    out = {}
+    for key in raw:
+        if key not in schema:
+            known = ", ".join(sorted(schema))
+            raise ConfigError(f"unknown key {prefix + key!r} (known keys here: {known})")
+    for key, spec in schema.items():
+        name = prefix + key
+        if isinstance(spec, dict):
+            sub = raw.get(key, {})
+            if not isinstance(sub, dict):
+                raise ConfigError(f"{name!r} must be a table ([{name}])")
+            out[key] = _validate(sub, spec, name + ".")
+            continue
+        types, default, check = spec
+        if key not in raw:
+            out[key] = copy.deepcopy(default)
+            continue
+        v = raw[key]
+        ok_types = types if isinstance(types, tuple) else (types,)
+        if isinstance(v, bool) and bool not in ok_types:
+            raise ConfigError(f"{name!r} must be {_type_name(types)}, not a boolean")
+        if not isinstance(v, ok_types):
+            raise ConfigError(f"{name!r} must be {_type_name(types)}, got {type(v).__name__} {v!r}")
+        if isinstance(v, list) and key not in ("noise_px",):
+            pass
+        if check is not None:
+            if isinstance(v, list) and key.endswith(("_deg", "image")) and any(
+                    isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+                raise ConfigError(f"{name!r} must be a list of numbers")
+            if isinstance(v, list) and key in ("sites", "never_occlude", "segments", "methods", "datasets",
+                                                "mocap_dirs", "clips") and any(not isinstance(x, str) for x in v):
+                raise ConfigError(f"{name!r} must be a list of strings")
+            err = check(v)
+            if err:
+                raise ConfigError(f"{name!r} {err} (got {v!r})")
+        out[key] = v
+    return out
+
+
+def validate(raw: dict, name: str = "config") -> dict:
+    """Validate a parsed TOML table; returns the full config with defaults, or raises :class:`ConfigError`."""
+    cfg = _validate(raw, SCHEMA, "")
+    if cfg["name"] is None:
+        cfg["name"] = name
+    if not cfg["name"] or any(c in cfg["name"] for c in "/\\"):
+        raise ConfigError(f"'name' must be a plain folder name, got {cfg['name']!r}")
+    img = cfg["camera"]["image"]
+    if 2 * cfg["camera"]["margin_px"] >= min(img):
+        raise ConfigError(f"'camera.margin_px' {cfg['camera']['margin_px']} leaves no room in a {img[0]}x{img[1]} image")
+    if cfg["render"]["images"] > cfg["trials"] and cfg["mode"] == "synthetic":
+        raise ConfigError(f"'render.images' ({cfg['render']['images']}) exceeds 'trials' ({cfg['trials']})")
+    for k in ("sites", "never_occlude"):
+        for s in cfg["observation"][k]:
+            if s in ("lc", "rc", "pv"):
+                raise ConfigError(f"'observation.{k}' cannot contain {s!r}")
+    if cfg["poses"]["kind"] == "mocap" and cfg["mode"] == "synthetic":
+        data = resolve(cfg["data_dir"])
+        for d in cfg["poses"]["mocap_dirs"]:
+            if not (data / d).is_dir():
+                raise ConfigError(f"'poses.mocap_dirs' entry {d!r}: folder {data / d} does not exist")
+    if cfg["mode"] == "real2d" and not resolve(cfg["data_dir"]).is_dir():
+        raise ConfigError(f"'data_dir' {cfg['data_dir']!r}: folder {resolve(cfg['data_dir'])} does not exist")
+    return cfg
+
+
+def resolve(path: str) -> Path:
+    p = Path(path)
+    return p if p.is_absolute() else (REPO / p).resolve()
+
+
+def load_config(path) -> dict:
+    """Read and validate a TOML config file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file {path} does not exist")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    return validate(raw, name=path.stem)
+
+
+def config_hash(cfg: dict) -> str:
+    """Hash of everything that changes the trials (not workers/resume/output/render images)."""
+    c = copy.deepcopy(cfg)
+    for k in ("workers", "resume", "output_dir", "description"):
+        c.pop(k, None)
+    return hashlib.sha256(json.dumps(c, sort_keys=True).encode()).hexdigest()[:16]

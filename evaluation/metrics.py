@@ -1,0 +1,125 @@
+"""Accuracy metrics (pure numpy), as the paper defines them where it does.
+
+* ratio PE (Tables 5, 7): ``100 |r_hat - r| / r`` for a length ratio such as ``"LC/(UT+LT)"``.
+* angle PE (Table 6): per joint, ``100 ||theta_hat - theta|| / ||theta||`` over the joint's DOF vector (degrees;
+  differences wrapped to [-180, 180)).  Undefined (NaN) when the true vector is ~0 unless the estimate matches.
+* absolute angle error: per DOF ``|theta_hat - theta|`` in degrees (wrapped).
+* PA-MPJPE: mean 3D site error after the best similarity transform (rotation, uniform scale, translation;
+  no reflection), in % of stature (both skeletons are in stature units) and in mm at the subject's real size.
+* reprojection RMS in pixels.
+"""
+
+from __future__ import annotations
+
+import re
+from itertools import combinations
+
+import numpy as np
+
+from anthropose_addon.estimator import skeleton as sk
+
+__all__ = [
+    "TABLE3_SEGMENTS", "ratio_value", "table3_ratio_names", "ratio_pe", "angle_pe", "joint_angle_pe",
+    "angle_abs_error_deg", "procrustes_align", "pa_mpjpe", "reprojection_rms", "summarize", "MPJPE_SITES",
+]
+
+#: Table 3: the eight segments (l1 = UT+LT) the covering set is chosen from.
+TABLE3_SEGMENTS = ("UT+LT", "LC", "LUA", "LLA", "LHP", "LUL", "LLL", "LF")
+
+#: Sites compared in PA-MPJPE: all but lc/rc (they coincide with sp).
+MPJPE_SITES = tuple(s for s in sk.SITES if s not in sk.COINCIDENT_SITES)
+
+_TOKEN = re.compile(r"[A-Z]+")
+
+
+def _term(expr: str, lengths: dict) -> float:
+    expr = expr.strip()
+    if expr.startswith("(") and expr.endswith(")"):
+        expr = expr[1:-1]
+    return float(sum(lengths[t.strip()] for t in expr.split("+")))
+
+
+def ratio_value(name: str, lengths) -> float:
+    """Value of a ratio named like ``"LLA/LUA"`` or ``"LC/(UT+LT)"`` for ``lengths`` (dict or (22,) array)."""
+    if not isinstance(lengths, dict):
+        lengths = dict(zip(sk.SEGMENT_NAMES, np.asarray(lengths, float)))
+    num, den = name.split("/", 1)
+    return _term(num, lengths) / _term(den, lengths)
+
+
+def table3_ratio_names(mean_lengths) -> list[str]:
+    """The 28 ratios of the Table 3 segments, smaller mean over larger mean (§3.5), in the paper's k order."""
+    m = dict(zip(sk.SEGMENT_NAMES, np.asarray(mean_lengths, float)))
+    val = {s: _term(s, m) for s in TABLE3_SEGMENTS}
+    fmt = lambda s: f"({s})" if "+" in s else s
+    out = []
+    for a, b in combinations(TABLE3_SEGMENTS, 2):
+        if val[b] > val[a]:
+            out.append(f"{fmt(a)}/{fmt(b)}")
+        else:
+            out.append(f"{fmt(b)}/{fmt(a)}")
+    return out
+
+
+def ratio_pe(est: float, true: float) -> float:
+    """Percentage error of a ratio: 100 |est - true| / true."""
+    return float(100.0 * abs(est - true) / abs(true))
+
+
+def _wrap_deg(d):
+    return (np.asarray(d, float) + 180.0) % 360.0 - 180.0
+
+
+def joint_angle_pe(est_deg, true_deg, eps: float = 1e-9) -> float:
+    """Table 6's PE for one joint: 100 ||est - true|| / ||true|| (degrees).  0 when both are 0, NaN if undefined."""
+    e, t = np.asarray(est_deg, float), np.asarray(true_deg, float)
+    diff = np.linalg.norm(_wrap_deg(e - t))
+    nt = np.linalg.norm(t)
+    if nt < eps:
+        return 0.0 if diff < 1e-6 else float("nan")
+    return float(100.0 * diff / nt)
+
+
+def angle_pe(est: dict, true: dict) -> dict[str, float]:
+    """Per joint PE for joint id -> degrees dicts (the estimate format's ``angles``)."""
+    return {j: joint_angle_pe(est[j], true[j]) for j in true if j in est}
+
+
+def angle_abs_error_deg(est: dict, true: dict) -> dict[str, list[float]]:
+    """Per joint, per DOF absolute error in degrees (wrapped)."""
+    return {j: np.abs(_wrap_deg(np.asarray(est[j], float) - np.asarray(true[j], float))).tolist()
+            for j in true if j in est}
+
+
+def procrustes_align(X, Y):
+    """Best similarity transform of ``X`` onto ``Y`` (n, 3): returns the aligned X (no reflection)."""
+    X, Y = np.asarray(X, float), np.asarray(Y, float)
+    mx, my = X.mean(0), Y.mean(0)
+    X0, Y0 = X - mx, Y - my
+    U, S, Vt = np.linalg.svd(X0.T @ Y0)
+    d = np.sign(np.linalg.det(U @ Vt))
+    D = np.diag([1.0, 1.0, d])
+    R = U @ D @ Vt
+    nx = (X0 ** 2).sum()
+    scale = (S * np.diag(D)).sum() / nx if nx > 0 else 1.0
+    return scale * X0 @ R + my
+
+
+def pa_mpjpe(est_sites, true_sites) -> float:
+    """Mean per-site error after similarity alignment of ``est_sites`` onto ``true_sites`` (same units as truth)."""
+    A = procrustes_align(est_sites, true_sites)
+    return float(np.linalg.norm(A - np.asarray(true_sites, float), axis=1).mean())
+
+
+def reprojection_rms(uv_est, uv_obs) -> float:
+    d = np.asarray(uv_est, float) - np.asarray(uv_obs, float)
+    return float(np.sqrt(np.mean(np.sum(d ** 2, axis=-1))))
+
+
+def summarize(values) -> dict:
+    """{"median", "p90", "mean", "n"} of the finite values (None when there are none)."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
+    if v.size == 0:
+        return {"median": None, "p90": None, "mean": None, "n": 0}
+    return {"median": float(np.median(v)), "p90": float(np.percentile(v, 90)), "mean": float(v.mean()),
+            "n": int(v.size)}

@@ -1,0 +1,121 @@
+"""The Blender side of a trial: the subject built with the add-on's own rig code (``anthropose_addon.blender.rig``),
+an orthographic camera matching the trial's scaled orthographic projection, landmarks projected through it with
+``world_to_camera_view`` (checked against the numpy projection), a Workbench/Cycles render and the composites.
+
+Only imported when a trial gets images; everything here runs in the main process (bpy is not fork-safe).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from anthropose_addon.estimator import skeleton as sk
+
+from . import samplers as S
+from .drawing import draw_trial_figure
+from .trial import Context, make_trial, run_methods, score_estimate, trial_row, truth_hypothesis
+
+__all__ = ["render_trials", "build_scene", "reset_scene"]
+
+#: Largest accepted disagreement between the Blender and numpy projections (px) before a trial is flagged.
+PROJECTION_TOLERANCE_PX = 0.05
+
+
+def reset_scene():
+    import bpy
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene
+
+
+def build_scene(hyp: dict, stature_m: float, width: int, height: int, body_mesh=True, name="Subject"):
+    """Armature + body mesh + camera for a hypothesis (truth or estimate); returns (rig, camera, scene)."""
+    import bpy
+    from anthropose_addon.blender import rig as R
+    scene = bpy.context.scene
+    rig = R.build_rig(name, hyp["lengths"], stature_m, collection=scene.collection)
+    R.pose_rig(rig, hyp, stature_m)
+    if body_mesh:
+        R.add_body_mesh(rig, collection=scene.collection)
+    cam = R.camera_for_estimate(hyp, width, height, stature_m, rig=rig, scene=scene, collection=scene.collection)
+    scene.camera = cam
+    bpy.context.view_layer.update()
+    return rig, cam, scene
+
+
+def _setup_render(scene, rc: dict):
+    scene.render.engine = rc["engine"]
+    scene.render.resolution_percentage = max(1, int(round(100 * rc["scale"])))
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.film_transparent = False
+    if rc["engine"] == "CYCLES":
+        scene.cycles.samples = rc["samples"]
+        scene.cycles.device = "CPU"
+    else:
+        try:
+            scene.display.shading.light = "STUDIO"
+            scene.display.shading.color_type = "SINGLE"
+            scene.display.render_aa = "FXAA"
+        except (AttributeError, TypeError):
+            pass
+    if scene.world is None:
+        import bpy
+        scene.world = bpy.data.worlds.new("World")
+    scene.world.color = (0.9, 0.9, 0.92)
+
+
+def render_trials(cfg: dict, ids, out, record):
+    """Render, estimate and score the trials ``ids``; each finished row goes to ``record``."""
+    import bpy
+    from anthropose_addon.blender import rig as R
+    ctx = Context(cfg)
+    W, H = cfg["camera"]["image"]
+    rc = cfg["render"]
+    for i in ids:
+        t0 = time.perf_counter()
+        t = make_trial(cfg, i, ctx)
+        hyp = truth_hypothesis(t, ctx)
+        stature_m = t["stature_mm"] / 1000.0
+        scene = reset_scene()
+        rig, cam, scene = build_scene(hyp, stature_m, W, H, body_mesh=rc["body_mesh"], name="Truth")
+        world = R.rig_site_positions(rig)
+        names = list(t["uv_true"])
+        uv_bpy = R.project_to_pixels([world[n] for n in names], cam, scene)
+        uv_np = np.array([t["uv_true"][n] for n in names])
+        max_diff = float(np.abs(uv_bpy - uv_np).max())
+        # the observation: Blender's projection plus the trial's noise
+        obs = t["observation"]
+        clicks = {}
+        for k, n in enumerate(names):
+            if n in obs["landmarks"]:
+                noise = np.asarray(obs["landmarks"][n]) - uv_np[k]
+                clicks[n] = (uv_bpy[k] + noise).tolist()
+        obs["landmarks"] = clicks
+        t["uv_true"] = {n: uv_bpy[k].tolist() for k, n in enumerate(names)}
+        _setup_render(scene, rc)
+        img_in = out / "images" / f"trial_{i:04d}_render.png"
+        scene.render.filepath = str(img_in)
+        bpy.ops.render.render(write_still=True)
+        render_s = time.perf_counter() - t0
+        res = run_methods(cfg, obs, score=lambda est: score_estimate(est, t, ctx))
+        images = {"render": f"images/{img_in.name}"}
+        import matplotlib.image as mpimg
+        image = mpimg.imread(str(img_in))
+        for m, r in res.items():
+            est = r.get("_estimate")
+            h = est["hypotheses"][0] if est and est.get("hypotheses") else None
+            est_uv = None
+            if h is not None:
+                cam_h = h["camera"]
+                est_uv = {n: tuple(S.project(np.asarray(v), cam_h["scale"], *cam_h["translation"]))
+                          for n, v in h["sites"].items()}
+            fig = out / "images" / f"trial_{i:04d}_{m}.png"
+            draw_trial_figure(fig, image, clicks, obs["parallel"], est_uv=est_uv, truth_sites=hyp["sites"],
+                              est_sites=h["sites"] if h else None, image_scale=rc["scale"],
+                              title=f"trial {i} - {m}" + ("" if r["ok"] else f" - FAILED: {r['error'][:60]}"))
+            images[m] = f"images/{fig.name}"
+        row = trial_row(t, res, extra={"rendered": True, "images": images, "bpy_projection_max_px": max_diff,
+                                       "bpy_projection_ok": max_diff <= PROJECTION_TOLERANCE_PX,
+                                       "render_s": render_s})
+        record(row)

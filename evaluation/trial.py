@@ -1,0 +1,222 @@
+"""One synthetic trial: generate (subject, pose, camera, clicks), estimate with every method, score.
+
+Pure numpy (+ the estimator); safe to run in worker processes.  ``make_trial`` is deterministic in
+``(config seed, trial index)``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+
+import numpy as np
+
+from anthropose_addon.estimator import skeleton as sk
+
+from . import metrics as M
+from . import samplers as S
+from .config import resolve
+
+__all__ = ["Context", "make_trial", "truth_hypothesis", "score_estimate", "run_methods", "run_trial"]
+
+
+class Context:
+    """Per-process state: population, cadre family, ratios, limits, mocap clips (built once, lazily)."""
+
+    def __init__(self, cfg: dict):
+        from anthropose_addon.estimator import anthropometry, kinematics, limits
+        self.cfg = cfg
+        self.kin = kinematics
+        self.population = anthropometry.load_population(cfg["population"])
+        self.family = anthropometry.cadre_family(self.population)
+        self.cover = tuple(anthropometry.covering_set(self.family).names)
+        table = anthropometry.ratio_table(self.family)
+        self.ratios28 = tuple(table.names)
+        self.ratio_mean = table.values.mean(axis=0)
+        self.ratio_cov = np.cov(table.values.T, bias=True)
+        self.limits = limits.joint_limits()
+        self._mocap = None
+
+    @property
+    def mocap(self):
+        if self._mocap is None:
+            from .bvh import MocapLibrary
+            data = resolve(self.cfg["data_dir"])
+            self._mocap = MocapLibrary([data / d for d in self.cfg["poses"]["mocap_dirs"]], self.limits,
+                                       self.kin.forward, self.cfg["poses"]["clips"])
+        return self._mocap
+
+
+def noise_for(cfg, i) -> float:
+    n = cfg["observation"]["noise_px"]
+    return float(n[i % len(n)]) if isinstance(n, list) else float(n)
+
+
+def make_trial(cfg: dict, i: int, ctx: Context) -> dict:
+    """Everything about trial ``i`` that the estimator must not see (truth) plus the observation it gets."""
+    rng = np.random.default_rng([cfg["seed"], i])
+    sc, pc, cc, oc = cfg["subjects"], cfg["poses"], cfg["camera"], cfg["observation"]
+    max_m = sc["max_mahalanobis"]
+    subj = S.sample_subject(sc["kind"], rng, i, ctx.population, ctx.family, max_mahalanobis=max_m)
+    L_mm = subj["lengths_mm"]
+    stature_mm = float(sk.model_stature(L_mm))
+    if sc["stature_mm"] > 0:
+        L_mm = L_mm * sc["stature_mm"] / stature_mm
+        stature_mm = float(sc["stature_mm"])
+    L = L_mm / stature_mm
+    pose = S.sample_pose(pc["kind"], rng, L, ctx.limits, ctx.kin.forward, range_scale=pc["range_scale"],
+                         self_intersection=pc["self_intersection"], max_attempts=pc["max_attempts"],
+                         jitter_deg=pc["jitter_deg"], mocap=ctx.mocap if pc["kind"] == "mocap" else None)
+    az = rng.uniform(*cc["azimuth_deg"]); el = rng.uniform(*cc["elevation_deg"]); ro = rng.uniform(*cc["roll_deg"])
+    root = S.camera_rotation(az, el, ro) @ pose["root"]
+    P = ctx.kin.forward(L, pose["angles"], root)
+    s, tx, ty = S.fit_camera(P, cc["image"], cc["margin_px"])
+    uv = S.project(P, s, tx, ty)
+    sites = S.clickable_sites(oc["sites"])
+    uv_true = {n: uv[sk.site_index(n)].tolist() for n in sites}
+    noise = noise_for(cfg, i)
+    clicks, hidden = S.simulate_clicks(uv_true, rng, noise, oc["occlusion"], tuple(oc["never_occlude"]))
+    par = S.parallel_segments(P, clicks, cfg["parallel"]["threshold_deg"], cfg["parallel"]["segments"])
+    obs = {"format": "anthropose.observation/1", "image": {"width": cc["image"][0], "height": cc["image"][1]},
+           "landmarks": clicks, "parallel": par, "population": cfg["population"]}
+    return {"index": i, "noise_px": noise, "subject": subj, "lengths_mm": L_mm, "lengths": L,
+            "stature_mm": stature_mm, "angles": pose["angles"], "root": root, "sites": P,
+            "camera": {"scale": s, "translation": [tx, ty], "rotation": root.tolist(),
+                       "azimuth_deg": az, "elevation_deg": el, "roll_deg": ro},
+            "uv_true": uv_true, "hidden": hidden, "pose_info": pose["info"], "observation": obs}
+
+
+def truth_hypothesis(t: dict, ctx: Context) -> dict:
+    """The truth in the estimate's hypothesis format (what ``rig.pose_rig`` takes)."""
+    F = ctx.kin.segment_frames(t["lengths"], t["angles"], t["root"])
+    return {"rank": 0, "cost": 0.0, "rms_px": 0.0,
+            "sites": {n: t["sites"][k].tolist() for k, n in enumerate(sk.SITES)},
+            "lengths": dict(zip(sk.SEGMENT_NAMES, map(float, t["lengths"]))),
+            "angles": S.angles_to_dict(t["angles"]),
+            "frames": {seg: F[k].tolist() for k, seg in enumerate(sk.SEGMENT_NAMES)},
+            "camera": {"scale": t["camera"]["scale"], "translation": t["camera"]["translation"],
+                       "rotation": t["camera"]["rotation"]}}
+
+
+def _site_array(sites: dict) -> np.ndarray:
+    return np.array([sites[n] for n in M.MPJPE_SITES], float)
+
+
+def score_hypothesis(h: dict, t: dict, ctx: Context, true_angles: dict, true_ratios: dict) -> dict:
+    """Metrics of one hypothesis against the truth of trial ``t``."""
+    out = {}
+    L = h.get("lengths") or {}
+    ratios = {}
+    for name in ctx.cover + ctx.ratios28:
+        try:
+            ratios[name] = M.ratio_value(name, L)
+        except (KeyError, ZeroDivisionError):
+            ratios[name] = None
+    pe = {n: (M.ratio_pe(ratios[n], true_ratios[n]) if ratios[n] is not None else None) for n in ratios}
+    cov_pe = [pe[n] for n in ctx.cover if pe[n] is not None]
+    all_pe = [pe[n] for n in ctx.ratios28 if pe[n] is not None]
+    out["ratio_pe"] = float(np.mean(cov_pe)) if cov_pe else None
+    out["ratio_pe_all28"] = float(np.mean(all_pe)) if all_pe else None
+    out["ratio_pe_each"] = pe
+    out["ratios"] = {n: ratios[n] for n in ctx.cover}
+    ang = h.get("angles") or {}
+    jpe = M.angle_pe(ang, true_angles)
+    aerr = M.angle_abs_error_deg(ang, true_angles)
+    big = [jpe[j] for j in jpe if np.linalg.norm(true_angles[j]) >= 1.0 and np.isfinite(jpe[j])]
+    out["angle_pe"] = float(np.mean(big)) if big else None
+    flat = [e for j in aerr for e in aerr[j]]
+    out["angle_error_deg"] = float(np.mean(flat)) if flat else None
+    out["joint_pe"] = jpe
+    out["joint_err_deg"] = {j: float(np.mean(v)) for j, v in aerr.items()}
+    try:
+        err = M.pa_mpjpe(_site_array(h["sites"]), _site_array({n: t["sites"][k] for k, n in enumerate(sk.SITES)}))
+        out["pa_mpjpe_pct"] = 100.0 * err
+        out["pa_mpjpe_mm"] = err * t["stature_mm"]
+    except (KeyError, ValueError):
+        out["pa_mpjpe_pct"] = out["pa_mpjpe_mm"] = None
+    clicks = t["observation"]["landmarks"]
+    try:
+        cam = h["camera"]
+        uv = S.project(np.array([h["sites"][n] for n in clicks]), cam["scale"], *cam["translation"])
+        out["rms_px"] = M.reprojection_rms(uv, np.array(list(clicks.values())))
+        out["rms_true_px"] = M.reprojection_rms(uv, np.array([t["uv_true"][n] for n in clicks]))
+    except (KeyError, TypeError, ValueError):
+        out["rms_px"] = out["rms_true_px"] = None
+    out["rms_px_reported"] = h.get("rms_px")
+    return out
+
+
+SCALARS = ("ratio_pe", "ratio_pe_all28", "angle_pe", "angle_error_deg", "pa_mpjpe_pct", "pa_mpjpe_mm", "rms_px")
+
+
+def score_estimate(est: dict, t: dict, ctx: Context) -> dict:
+    """Top-1 and best-of-K metrics (best-of-K: each metric's minimum over the returned hypotheses)."""
+    true_angles = S.angles_to_dict(t["angles"])
+    true_ratios = {n: M.ratio_value(n, t["lengths"]) for n in ctx.cover + ctx.ratios28}
+    hyps = est.get("hypotheses") or []
+    if not hyps:
+        raise RuntimeError("the estimate has no hypotheses")
+    scored = [score_hypothesis(h, t, ctx, true_angles, true_ratios) for h in hyps]
+    best = {}
+    for k in SCALARS:
+        vals = [s[k] for s in scored if s[k] is not None]
+        best[k] = min(vals) if vals else None
+    best["index_pa_mpjpe"] = int(np.nanargmin([s["pa_mpjpe_pct"] if s["pa_mpjpe_pct"] is not None else np.nan
+                                              for s in scored])) if any(s["pa_mpjpe_pct"] is not None for s in scored) else None
+    scored[0]["angles_deg"] = hyps[0].get("angles")
+    return {"top1": scored[0], "best": best, "n_hypotheses": len(hyps),
+            "truth_ratios": {n: true_ratios[n] for n in ctx.cover}}
+
+
+def run_methods(cfg: dict, obs: dict, score=None) -> dict:
+    """Run every configured method on ``obs``; failures are recorded with their reason, never dropped."""
+    from anthropose_addon import estimator
+    ec = cfg["estimator"]
+    out = {}
+    for m in ec["methods"]:
+        t0 = time.perf_counter()
+        try:
+            est = estimator.estimate(obs, method=m, max_hypotheses=ec["max_hypotheses"], **ec["options"])
+            wall = (time.perf_counter() - t0) * 1e3
+            row = {"ok": True, "error": None, "solve_ms": float(est.get("solve_ms", wall)), "wall_ms": wall,
+                   "warnings": list(est.get("warnings", [])), "cadre_model": est.get("cadre_model")}
+            if score is not None:
+                row.update(score(est))
+            row["_estimate"] = est
+        except Exception as e:  # noqa: BLE001 - a failure is data
+            row = {"ok": False, "error": f"{type(e).__name__}: {e}", "solve_ms": (time.perf_counter() - t0) * 1e3,
+                   "traceback": traceback.format_exc(limit=4)}
+        out[m] = row
+    return out
+
+
+def trial_row(t: dict, results: dict, extra=None) -> dict:
+    subj = t["subject"]
+    row = {"trial": t["index"], "noise_px": t["noise_px"],
+           "subject": {"kind": subj["kind"], "index": subj["index"], "mahalanobis": subj["mahalanobis"],
+                       "stature_mm": t["stature_mm"]},
+           "pose": t["pose_info"],
+           "camera": {k: t["camera"][k] for k in ("scale", "azimuth_deg", "elevation_deg", "roll_deg")},
+           "n_landmarks": len(t["observation"]["landmarks"]), "hidden": t["hidden"],
+           "parallel": t["observation"]["parallel"],
+           "truth": {"angles_deg": S.angles_to_dict(t["angles"])},
+           "methods": {m: {k: v for k, v in r.items() if not k.startswith("_")} for m, r in results.items()}}
+    if extra:
+        row.update(extra)
+    return row
+
+
+def run_trial(cfg: dict, i: int, ctx: Context, keep_estimates=False):
+    """Generate, estimate and score trial ``i``; returns the JSON row (and the trial + estimates if asked)."""
+    try:
+        t = make_trial(cfg, i, ctx)
+    except Exception as e:  # noqa: BLE001
+        row = {"trial": i, "noise_px": noise_for(cfg, i), "generation_error": f"{type(e).__name__}: {e}",
+               "methods": {m: {"ok": False, "error": f"trial generation failed: {e}"} for m in cfg["estimator"]["methods"]}}
+        return (row, None, None) if keep_estimates else row
+    res = run_methods(cfg, t["observation"], score=lambda est: score_estimate(est, t, ctx))
+    row = trial_row(t, res)
+    if keep_estimates:
+        return row, t, {m: r.get("_estimate") for m, r in res.items()}
+    return row
