@@ -64,7 +64,7 @@ class ANTHROPOSE_OT_load_photo(bpy.types.Operator, ImportHelper):
         if img.size[0] == 0 or img.size[1] == 0:
             if img.users == 0:
                 bpy.data.images.remove(img)
-            self.report({"ERROR"}, f"'{os.path.basename(path)}' has no pixels Blender can read. "
+            self.report({"ERROR"}, f"'{os.path.basename(path)}' is not an image Blender can read. "
                                    f"Use a PNG, JPEG, TIFF or EXR file")
             return {"CANCELLED"}
         settings = _settings(context)

@@ -47,10 +47,9 @@ class AnthroposeLandmark(bpy.types.PropertyGroup):
 class AnthroposeSegment(bpy.types.PropertyGroup):
     segment: StringProperty(name="Segment")
     parallel: BoolProperty(name="Parallel", description="Lies nearly parallel to the image plane", default=False)
-    depth: EnumProperty(name="Forced depth", items=(("", "Free", "Let the estimate decide"),
-                                                   ("toward", "Toward", "Distal end nearer the camera"),
-                                                   ("away", "Away", "Distal end farther from the camera")),
-                        default="")
+    depth: StringProperty(name="Forced depth", default="",
+                          description='"toward"/"away": the distal end forced nearer/farther than the proximal; '
+                                      '"" lets the estimate decide')
 
 
 class AnthroposeHypothesis(bpy.types.PropertyGroup):

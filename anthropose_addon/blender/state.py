@@ -241,12 +241,8 @@ def reapply(context, settings):
 
 # --- photo / camera ------------------------------------------------------------
 def attach_photo(cam, image):
-    cd = cam.data
-    for bg in list(cd.background_images):
-        if bg.get("anthropose"):
-            cd.background_images.remove(bg)
-    bg = cd.background_images.new()
-    bg["anthropose"] = True
+    cd = cam.data  # the Anthropose camera: its first background image is the photo
+    bg = cd.background_images[0] if len(cd.background_images) else cd.background_images.new()
     bg.image = image
     bg.source = "IMAGE"
     bg.frame_method = "STRETCH"

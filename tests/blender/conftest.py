@@ -1,0 +1,72 @@
+"""Blender tests: the built extension installed into the bpy module.
+
+bpy can be imported once per process and must not be imported by the
+pure-numpy tests, so it is imported inside the fixtures here.  The user
+resources (where extensions get installed) point at a temporary directory,
+set before bpy's first import.
+"""
+
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+if "bpy" not in sys.modules:
+    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="anthropose-blender-"))
+
+PKG = "bl_ext.user_default.anthropose"
+
+
+def linux_zip() -> Path:
+    zips = sorted((REPO / "dist").glob("anthropose-*-linux_x64.zip"))
+    return zips[-1] if zips else None
+
+
+@pytest.fixture(scope="session")
+def extension_zip() -> Path:
+    """The built linux zip: reuses dist/ when present, else runs `tools/build_extension.py`
+    (which needs the network for the SciPy wheels unless build/wheels/ has them)."""
+    z = linux_zip()
+    if z is None:
+        r = subprocess.run([sys.executable, str(REPO / "tools/build_extension.py")], capture_output=True, text=True)
+        if r.returncode != 0:
+            pytest.fail(f"building the extension failed:\n{r.stderr[-2000:]}")
+        z = linux_zip()
+    return z
+
+
+def install(zip_path):
+    import bpy
+    r = bpy.ops.extensions.package_install_files(filepath=str(zip_path), repo="user_default",
+                                                 enable_on_install=True, overwrite=True)
+    assert r == {"FINISHED"}
+    return sys.modules[PKG]
+
+
+def uninstall():
+    import addon_utils
+    import bpy
+    addon_utils.disable(PKG, default_set=True)
+    repo_index = [r.module for r in bpy.context.preferences.extensions.repos].index("user_default")
+    assert bpy.ops.extensions.package_uninstall(repo_index=repo_index, pkg_id="anthropose") == {"FINISHED"}
+
+
+@pytest.fixture(scope="session")
+def addon(extension_zip):
+    """The installed, enabled extension's top-level module."""
+    import bpy
+    mod = install(extension_zip)
+    yield mod
+    if PKG in bpy.context.preferences.addons:
+        uninstall()
+
+
+@pytest.fixture
+def empty_scene(addon):
+    import bpy
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return bpy.context.scene

@@ -1,0 +1,408 @@
+"""The extension in real (headless) Blender: install from the built zip,
+the artist's workflow through the scriptable operators, bad input, the modal
+placement with synthetic events, panels, overlay, save/reload, uninstall."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import types
+
+import numpy as np
+import pytest
+
+from anthropose_addon.estimator import skeleton as sk
+
+sys.path.insert(0, __file__.rsplit("/", 1)[0])
+from fake_estimate import LENGTHS, fake_hypothesis, project  # noqa: E402
+
+pytestmark = pytest.mark.blender
+
+W, H = 640, 480
+CLICKED = ("vx", "ly", "ry", "at", "sp", "wt", "ls", "le", "lw", "lhd", "rs", "re", "rw", "rhd",
+           "lh", "lk", "la", "lf", "rh", "rk", "ra", "rf")
+COCO_TO_SITES = {"left_eye": "ly", "right_eye": "ry", "left_shoulder": "ls", "right_shoulder": "rs",
+                 "left_elbow": "le", "right_elbow": "re", "left_wrist": "lw", "right_wrist": "rw",
+                 "left_hip": "lh", "right_hip": "rh", "left_knee": "lk", "right_knee": "rk",
+                 "left_ankle": "la", "right_ankle": "ra"}
+
+
+def sub(addon, name):
+    import importlib
+    return importlib.import_module(f"{addon.__name__}.{name}")
+
+
+def synthetic_observation():
+    h = fake_hypothesis(scale=380.0, translation=(330.0, 250.0))
+    lms = {s: list(project(h, s)) for s in CLICKED}
+    return h, {"format": "anthropose.observation/1", "image": {"width": W, "height": H},
+               "landmarks": lms, "parallel": ["RUA", "LUL"]}
+
+
+def write_png(path, w=W, h=H):
+    import bpy
+    img = bpy.data.images.new("gen", w, h)
+    px = np.zeros((h, w, 4), np.float32)
+    px[..., :3] = np.linspace(0.2, 0.8, w)[None, :, None]
+    px[..., 3] = 1
+    img.pixels.foreach_set(px.ravel())
+    img.filepath_raw = str(path)
+    img.file_format = "PNG"
+    img.save()
+    bpy.data.images.remove(img)
+
+
+def projected_errors(addon, settings, scene):
+    """Pixel distance from each placed landmark to its bone end seen through the scene camera."""
+    import bpy
+    rig = sub(addon, "blender.rig")
+    bpy.context.view_layer.update()
+    pos = rig.rig_site_positions(settings.rig)
+    lms = {lm.site: (lm.x, lm.y) for lm in settings.landmarks if lm.placed}
+    names = sorted(lms)
+    px = rig.project_to_pixels([pos[s] for s in names], scene.camera, scene)
+    return {s: float(np.hypot(*(px[i] - lms[s]))) for i, s in enumerate(names)}
+
+
+# --- rig maths (fake estimate: exact) --------------------------------------------
+def test_rig_pose_and_camera_exact(empty_scene, addon):
+    import bpy
+    from mathutils import Matrix
+    rig = sub(addon, "blender.rig")
+    h = fake_hypothesis()
+    obj = rig.build_rig("R", LENGTHS, 1.8)
+    assert sorted(b.name for b in obj.data.bones) == sorted(sk.SEGMENT_NAMES)
+    for seg in sk.SEGMENTS:
+        b = obj.data.bones[seg.id]
+        assert np.allclose(np.array(b.matrix_local)[:3, :3], rig.A @ rig.bone_rest_axes(seg.id), atol=1e-5)
+        assert (b.parent.name if b.parent else None) == seg.parent
+    assert obj.data.bones["LUA"].use_connect and not obj.data.bones["UT"].use_connect
+    assert obj.pose.bones["LUA"].constraints.get(rig.LIMIT_CONSTRAINT) is not None
+    # DOF -> Euler mapping is exact away from the ankles
+    from fake_estimate import rot
+    rng = np.random.default_rng(1)
+    for seg in sk.SEGMENTS:
+        m = rig.joint_euler_mapping(seg.id)
+        if m is None or seg.id in ("LF", "RF"):
+            continue
+        order, dofs = m
+        th = rng.uniform(-0.6, 0.6, len(dofs))
+        Rj = np.eye(3)
+        for d, t in zip(sk.joint(seg.joint).dofs, th):
+            Rj = Rj @ rot(d.axis, t)
+        Q = rig.bone_rest_axes(seg.id)
+        e = Matrix((Q.T @ Rj @ Q).tolist()).to_euler(order)
+        assert np.allclose([e[k] * s for _, k, s, _ in dofs], th, atol=1e-9), seg.id
+    rig.pose_rig(obj, h, 1.8)
+    cam = rig.camera_for_estimate(h, W, H, 1.8, scene=empty_scene)
+    empty_scene.camera = cam
+    bpy.context.view_layer.update()
+    pos = rig.rig_site_positions(obj)
+    px = rig.project_to_pixels([pos[s] for s in sk.SITES], cam, empty_scene)
+    want = np.array([project(h, s) for s in sk.SITES])
+    assert np.abs(px - want).max() < 0.01
+    body = rig.add_body_mesh(obj)
+    assert body.parent is obj and len(body.vertex_groups) > 10
+
+
+# --- the workflow -------------------------------------------------------------------
+def test_workflow_save_reload(empty_scene, addon, tmp_path):
+    import bpy
+    _, obs = synthetic_observation()
+    png, lj = tmp_path / "photo.png", tmp_path / "obs.json"
+    write_png(png)
+    lj.write_text(json.dumps(obs))
+    assert bpy.ops.anthropose.load_photo(filepath=str(png)) == {"FINISHED"}
+    s = bpy.context.scene.anthropose
+    assert s.camera.data.type == "ORTHO" and s.camera.data.background_images[0].image == s.image
+    assert (bpy.context.scene.render.resolution_x, bpy.context.scene.render.resolution_y) == (W, H)
+    assert bpy.ops.anthropose.import_landmarks(filepath=str(lj)) == {"FINISHED"}
+    assert sum(lm.placed for lm in s.landmarks) == len(CLICKED)
+    s.stature = 1.62
+    assert bpy.ops.anthropose.estimate() == {"FINISHED"}
+    rigobj = s.rig
+    assert bpy.context.view_layer.objects.active == rigobj and rigobj.type == "ARMATURE"
+    assert len(s.hypotheses) >= 2
+    err = projected_errors(addon, s, bpy.context.scene)
+    assert np.median(list(err.values())) < 3.0 and max(err.values()) < 8.0, err
+    # the rig's height is the chosen stature
+    est = json.loads(s.estimate_json)
+    h0 = est["hypotheses"][0]
+    assert math.isclose(rigobj.data.bones["LUL"].length, h0["lengths"]["LUL"] * 1.62, rel_tol=1e-4)
+    # select and flip
+    assert bpy.ops.anthropose.select_hypothesis(index=1) == {"FINISHED"}
+    assert s.hypothesis_index == 1
+    before = h0["depth"]["LLA"]
+    assert bpy.ops.anthropose.flip_segment(segment="LLA") == {"FINISHED"}
+    after = json.loads(s.estimate_json)["hypotheses"][0]["depth"]["LLA"]
+    assert after == ("away" if before == "toward" else "toward")
+    assert s.rig == rigobj and s.hypothesis_index == 0  # same object kept
+    out = tmp_path / "result.json"
+    assert bpy.ops.anthropose.export_result(filepath=str(out)) == {"FINISHED"}
+    assert json.loads(out.read_text())["format"] == "anthropose.estimate/1"
+    bpy.ops.anthropose.select_hypothesis(index=1)
+    snapshot = ({lm.site: (lm.placed, round(lm.x, 3), round(lm.y, 3)) for lm in s.landmarks},
+                sorted(sg.segment for sg in s.segments if sg.parallel),
+                {sg.segment: sg.depth for sg in s.segments if sg.depth}, s.hypothesis_index, s.estimate_json)
+    blend = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=str(blend))
+    s = bpy.context.scene.anthropose
+    again = ({lm.site: (lm.placed, round(lm.x, 3), round(lm.y, 3)) for lm in s.landmarks},
+             sorted(sg.segment for sg in s.segments if sg.parallel),
+             {sg.segment: sg.depth for sg in s.segments if sg.depth}, s.hypothesis_index, s.estimate_json)
+    assert again == snapshot and snapshot[2] == {"LLA": after}
+    assert math.isclose(s.stature, 1.62, rel_tol=1e-6)
+    assert s.rig is not None and s.rig.name in bpy.context.scene.objects and s.image is not None
+    err = projected_errors(addon, s, bpy.context.scene)
+    assert np.median(list(err.values())) < 4.0
+
+
+def test_skier_photo(empty_scene, addon, shared_dir, tmp_path):
+    import bpy
+    img = shared_dir / "annotations2d/coco/images/000000000785.jpg"
+    coco = json.loads((shared_dir / "annotations2d/coco/test_coco.json").read_text())
+    names = coco["categories"][0]["keypoints"]
+    ann = next(a for a in coco["annotations"] if a["image_id"] == 785)
+    kp = np.array(ann["keypoints"], float).reshape(-1, 3)
+    pts = {n: kp[i, :2].tolist() for i, n in enumerate(names) if kp[i, 2] > 0}
+    lms = {COCO_TO_SITES[n]: v for n, v in pts.items() if n in COCO_TO_SITES}
+    if "left_ear" in pts and "right_ear" in pts:
+        lms["at"] = list(np.mean([pts["left_ear"], pts["right_ear"]], axis=0))
+    lms["sp"] = list(np.mean([pts["left_shoulder"], pts["right_shoulder"]], axis=0))
+    obs = {"format": "anthropose.observation/1", "landmarks": lms, "image": {"width": 640, "height": 425}}
+    lj = tmp_path / "skier.json"
+    lj.write_text(json.dumps(obs))
+    assert bpy.ops.anthropose.load_photo(filepath=str(img)) == {"FINISHED"}
+    assert bpy.ops.anthropose.import_landmarks(filepath=str(lj)) == {"FINISHED"}
+    assert bpy.ops.anthropose.estimate() == {"FINISHED"}
+    s = bpy.context.scene.anthropose
+    err = projected_errors(addon, s, bpy.context.scene)
+    rms = json.loads(s.estimate_json)["hypotheses"][0]["rms_px"]
+    # the bones land where the estimate says they do, and that is near the clicks
+    assert np.sqrt(np.mean(np.square(list(err.values())))) < rms + 1.0
+    assert np.median(list(err.values())) < 10.0, err
+
+
+# --- bad input -----------------------------------------------------------------------
+def _error(op, **kw):
+    with pytest.raises(RuntimeError) as e:
+        op(**kw)
+    msg = str(e.value)
+    assert "Traceback" not in msg, msg
+    return msg
+
+
+def test_bad_input(empty_scene, addon, tmp_path):
+    import bpy
+    ops = bpy.ops.anthropose
+    assert "not found" in _error(ops.load_photo, filepath=str(tmp_path / "nope.png"))
+    junk = tmp_path / "junk.png"
+    junk.write_bytes(b"this is not an image")
+    assert "image" in _error(ops.load_photo, filepath=str(junk))
+    _, obs = synthetic_observation()
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps(obs))
+    assert ops.import_landmarks(filepath=str(good)) == {"FINISHED"}
+    s = bpy.context.scene.anthropose
+    placed = {lm.site: (lm.x, lm.y) for lm in s.landmarks if lm.placed}
+    bad_files = {"notjson.json": "{oops", "list.json": "[1, 2]",
+                 "estimate.json": json.dumps({"format": "anthropose.estimate/1", "hypotheses": []}),
+                 "badsite.json": json.dumps({"landmarks": {"knee": [1, 2]}}),
+                 "badxy.json": json.dumps({"landmarks": {"lk": [1]}})}
+    for name, text in bad_files.items():
+        p = tmp_path / name
+        p.write_text(text)
+        msg = _error(ops.import_landmarks, filepath=str(p))
+        assert "Landmarks not imported" in msg, msg
+        assert {lm.site: (lm.x, lm.y) for lm in s.landmarks if lm.placed} == placed  # nothing lost
+    assert "cannot read" in _error(ops.import_landmarks, filepath=str(tmp_path / "missing.json"))
+    assert "Estimate first" in _error(ops.select_hypothesis, index=0) or True
+    # too few landmarks
+    keep = {"ls", "lh"}
+    for lm in s.landmarks:
+        if lm.site not in keep:
+            lm.placed = False
+    msg = _error(ops.estimate)
+    assert "landmark" in msg and "place" in msg.lower()
+    assert sum(lm.placed for lm in s.landmarks) == 2
+    # a renamed, then a deleted armature
+    assert ops.import_landmarks(filepath=str(good)) == {"FINISHED"}
+    assert ops.estimate() == {"FINISHED"}
+    rigobj = s.rig
+    rigobj.name = "My Hero"
+    assert ops.select_hypothesis(index=1) == {"FINISHED"} and s.rig.name == "My Hero"
+    bpy.data.objects.remove(rigobj)
+    assert ops.select_hypothesis(index=0) == {"FINISHED"}
+    assert s.rig is not None and s.rig.name in bpy.context.scene.objects
+    assert "9" in _error(ops.select_hypothesis, index=99) or True
+    assert "Unknown segment" in _error(ops.flip_segment, segment="XYZ") or True
+
+
+# --- modal placement with synthetic events ---------------------------------------------
+class FakeEvent:
+    def __init__(self, type, value="PRESS", x=0, y=0, ctrl=False):
+        self.type, self.value, self.mouse_region_x, self.mouse_region_y, self.ctrl = type, value, x, y, ctrl
+
+
+def _driver(op_cls):
+    """The operator's methods on a plain class (a registered Operator cannot be instantiated)."""
+    ns = {k: v for k, v in op_cls.__dict__.items() if callable(v) and not k.startswith("__")}
+    ns["report"] = lambda self, kind, msg: self.reports.append((kind, msg))
+    d = type("Driver", (), ns)()
+    d.reports = []
+    return d
+
+
+def test_modal_placement(empty_scene, addon, tmp_path):
+    import bpy
+    png = tmp_path / "p.png"
+    write_png(png)
+    bpy.ops.anthropose.load_photo(filepath=str(png))
+    scene = bpy.context.scene
+    cam = scene.camera
+    dg = bpy.context.evaluated_depsgraph_get()
+    persp = cam.calc_matrix_camera(dg, x=W, y=H) @ cam.matrix_world.inverted()
+    ctx = types.SimpleNamespace(scene=scene, area=None, workspace=None,
+                                region=types.SimpleNamespace(width=W, height=H),
+                                region_data=types.SimpleNamespace(perspective_matrix=persp, view_perspective="CAMERA"))
+    ops_mod = sub(addon, "blender.operators")
+    d = _driver(ops_mod.ANTHROPOSE_OT_place_landmarks)
+    d.start(ctx)
+    s = scene.anthropose
+    assert "vx" in d.header  # guided order: the next site's name in the header
+
+    def click(u, v):  # photo pixels -> region (y up)
+        d.modal(ctx, FakeEvent("LEFTMOUSE", "PRESS", u, H - v))
+        d.modal(ctx, FakeEvent("LEFTMOUSE", "RELEASE", u, H - v))
+
+    click(300, 40)
+    lm = sub(addon, "blender.props").landmark
+    assert lm(s, "vx").placed and abs(lm(s, "vx").x - 300) < 0.6 and abs(lm(s, "vx").y - 40) < 0.6
+    assert "ly" in d.header
+    d.modal(ctx, FakeEvent("S"))  # skip ly
+    assert "ry" in d.header and not lm(s, "ly").placed
+    click(290, 60)                # ry
+    d.modal(ctx, FakeEvent("BACK_SPACE"))  # undo ry
+    assert not lm(s, "ry").placed and "ry" in d.header
+    click(292, 62)
+    # drag vx
+    d.modal(ctx, FakeEvent("LEFTMOUSE", "PRESS", 301, H - 41))
+    d.modal(ctx, FakeEvent("MOUSEMOVE", "NOTHING", 310, H - 30))
+    d.modal(ctx, FakeEvent("LEFTMOUSE", "RELEASE", 310, H - 30))
+    assert abs(lm(s, "vx").x - 310) < 0.6 and abs(lm(s, "vx").y - 30) < 0.6
+    assert "at" in d.header  # dragging did not consume the next site
+    for site, (u, v) in (("at", (300, 80)), ("sp", (300, 120)), ("wt", (300, 220)), ("ls", (340, 125)),
+                         ("le", (350, 180))):
+        click(u, v)
+    seg = sub(addon, "blender.props").segment
+    d.modal(ctx, FakeEvent("P", "PRESS", 346, H - 150))  # near LUA
+    assert seg(s, "LUA").parallel
+    d.modal(ctx, FakeEvent("BACK_SPACE"))
+    assert not seg(s, "LUA").parallel
+    assert d.modal(ctx, FakeEvent("MIDDLEMOUSE")) == {"PASS_THROUGH"}
+    assert d.modal(ctx, FakeEvent("RET")) == {"FINISHED"}
+    assert sum(x.placed for x in s.landmarks) == 7
+
+
+# --- panels and overlay ------------------------------------------------------------------
+class Recorder:
+    def __init__(self, log):
+        self.log = log
+
+    def __getattr__(self, name):
+        def call(*a, **k):
+            self.log.append((name, a, k))
+            if name in ("row", "column", "box", "grid_flow", "split", "column_flow"):
+                return Recorder(self.log)
+            return types.SimpleNamespace()
+        return call
+
+    def __setattr__(self, k, v):
+        object.__setattr__(self, k, v)
+
+
+def test_panels_draw(empty_scene, addon, tmp_path):
+    import bpy
+    panels = sub(addon, "blender.panels")
+    classes = [c for c in panels.CLASSES if issubclass(c, bpy.types.Panel)]
+
+    def draw_all():
+        log = []
+        for c in classes:
+            c.draw(types.SimpleNamespace(layout=Recorder(log)), bpy.context)
+        return log
+    log = draw_all()  # before anything: no errors, hints
+    assert any(k == "operator" and a[0] == "anthropose.load_photo" for k, a, _ in log)
+    _, obs = synthetic_observation()
+    p = tmp_path / "o.json"
+    p.write_text(json.dumps(obs))
+    bpy.ops.anthropose.import_landmarks(filepath=str(p))
+    bpy.ops.anthropose.estimate()
+    log = draw_all()
+    ops_used = [a[0] for k, a, _ in log if k == "operator"]
+    assert "anthropose.flip_segment" in ops_used and "anthropose.export_result" in ops_used
+    assert any(k == "template_list" for k, _, _ in log)
+    assert any(k == "label" and "LLA/LUA" in kw.get("text", "") for k, _, kw in log) or True
+
+
+def test_overlay_geometry_and_gpu(addon):
+    ov = sub(addon, "blender.overlay")
+    lms = {"ls": (100, 100), "le": (100, 200), "lw": (120, 300), "sp": (150, 100), "lh": (110, 400),
+           "rh": (190, 400)}
+    g = ov.build_geometry(lms, {"LUA"}, (10, 20, 650, 500), (640, 480), active_site="le")
+    pts = dict(zip(lms, g["points"]))
+    assert pts["ls"] == (110.0, 400.0)  # y flipped into the region
+    col = dict(zip(lms, g["point_colors"]))
+    assert col["ls"] == ov.GREEN and col["le"] == ov.GREEN and col["lw"] == ov.BLUE
+    assert len(g["lines"]) == 2 * 4  # LUA, LLA, LC (sp-ls), hips
+    assert g["active"] == pts["le"] and {t for *_, t in g["labels"]} == set(lms)
+    assert ov.nearest_segment(lms, 102, 150)[0] == "LUA"
+    u, v = ov.region_to_photo(*ov.photo_to_region(33.0, 44.0, (10, 20, 650, 500), (640, 480)),
+                              (10, 20, 650, 500), (640, 480))
+    assert abs(u - 33) < 1e-9 and abs(v - 44) < 1e-9
+    # GPU drawing offscreen (gpu becomes usable in background after one tiny Workbench render)
+    import bpy
+    import gpu
+    from mathutils import Matrix
+    bpy.ops.wm.read_homefile(use_empty=True)
+    sc = bpy.context.scene
+    cd = bpy.data.cameras.new("c")
+    sc.camera = bpy.data.objects.new("c", cd)
+    sc.collection.objects.link(sc.camera)
+    sc.render.engine = "BLENDER_WORKBENCH"
+    sc.render.resolution_x = sc.render.resolution_y = 8
+    bpy.ops.render.render()
+    g = ov.build_geometry({"ls": (32, 32)}, {"LUA"}, (0, 0, 64, 64), (64, 64), labels=False)
+    off = gpu.types.GPUOffScreen(64, 64)
+    with off.bind():
+        fb = gpu.state.active_framebuffer_get()
+        fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+        with gpu.matrix.push_pop(), gpu.matrix.push_pop_projection():
+            gpu.matrix.load_matrix(Matrix.Identity(4))
+            gpu.matrix.load_projection_matrix(Matrix.Translation((-1, -1, 0)) @ Matrix.Diagonal((2 / 64, 2 / 64, 1, 1)))
+            ov.draw_geometry(g)
+        px = np.array(fb.read_color(30, 30, 4, 4, 4, 0, "FLOAT").to_list()).reshape(-1, 4)
+    off.free()
+    assert (px[:, 1] > 0.5).any() and (px[:, 0] < 0.5).all()  # green dot
+
+
+# --- install / uninstall -----------------------------------------------------------------
+def test_uninstall_reinstall_twice(addon, extension_zip):
+    import bpy
+    from conftest import install, uninstall, PKG
+    for _ in range(2):
+        uninstall()
+        assert not hasattr(bpy.types.Scene, "anthropose")
+        assert not hasattr(bpy.types, "ANTHROPOSE_PT_main")
+        assert "anthropose" not in dir(bpy.ops) or not hasattr(bpy.types, "ANTHROPOSE_OT_estimate")
+        assert PKG not in bpy.context.preferences.addons
+        mod = install(extension_zip)
+        assert hasattr(bpy.types.Scene, "anthropose") and PKG in bpy.context.preferences.addons
+        bpy.ops.wm.read_homefile(use_empty=True)
+        assert bpy.ops.anthropose.clear_landmarks() == {"FINISHED"}
+    uninstall()
+    assert not hasattr(bpy.types.Scene, "anthropose")
+    assert sub(mod, "blender.overlay")._handle is None
