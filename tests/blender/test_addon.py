@@ -219,7 +219,9 @@ def test_bad_input(empty_scene, addon, tmp_path):
         assert "Landmarks not imported" in msg, msg
         assert {lm.site: (lm.x, lm.y) for lm in s.landmarks if lm.placed} == placed  # nothing lost
     assert "cannot read" in _error(ops.import_landmarks, filepath=str(tmp_path / "missing.json"))
-    assert "Estimate first" in _error(ops.select_hypothesis, index=0) or True
+    assert "run Estimate first" in _error(ops.select_hypothesis, index=0)
+    assert "run Estimate first" in _error(ops.flip_segment, segment="LLA")
+    assert "run Estimate first" in _error(ops.export_result, filepath=str(tmp_path / "r.json"))
     # too few landmarks
     keep = {"ls", "lh"}
     for lm in s.landmarks:
@@ -237,8 +239,8 @@ def test_bad_input(empty_scene, addon, tmp_path):
     bpy.data.objects.remove(rigobj)
     assert ops.select_hypothesis(index=0) == {"FINISHED"}
     assert s.rig is not None and s.rig.name in bpy.context.scene.objects
-    assert "9" in _error(ops.select_hypothesis, index=99) or True
-    assert "Unknown segment" in _error(ops.flip_segment, segment="XYZ") or True
+    assert "does not exist" in _error(ops.select_hypothesis, index=99)
+    assert "unknown segment" in _error(ops.flip_segment, segment="XYZ")
 
 
 # --- modal placement with synthetic events ---------------------------------------------
@@ -345,7 +347,9 @@ def test_panels_draw(empty_scene, addon, tmp_path):
     ops_used = [a[0] for k, a, _ in log if k == "operator"]
     assert "anthropose.flip_segment" in ops_used and "anthropose.export_result" in ops_used
     assert any(k == "template_list" for k, _, _ in log)
-    assert any(k == "label" and "LLA/LUA" in kw.get("text", "") for k, _, kw in log) or True
+    ratios = json.loads(bpy.context.scene.anthropose.estimate_json)["hypotheses"][0]["ratios"]
+    labels = {kw.get("text") for k, _, kw in log if k == "label"}
+    assert set(ratios) <= labels
 
 
 def test_overlay_geometry_and_gpu(addon):
