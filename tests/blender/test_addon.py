@@ -251,7 +251,9 @@ class FakeEvent:
 
 def _driver(op_cls):
     """The operator's methods on a plain class (a registered Operator cannot be instantiated)."""
-    ns = {k: v for k, v in op_cls.__dict__.items() if callable(v) and not k.startswith("__")}
+    ns = {}
+    for klass in reversed([k for k in op_cls.__mro__ if not k.__module__.startswith("bpy")]):
+        ns.update({k: v for k, v in klass.__dict__.items() if callable(v) and not k.startswith("__")})
     ns["report"] = lambda self, kind, msg: self.reports.append((kind, msg))
     d = type("Driver", (), ns)()
     d.reports = []
@@ -393,6 +395,38 @@ def test_overlay_geometry_and_gpu(addon):
     assert (px[:, 1] > 0.5).any() and (px[:, 0] < 0.5).all()  # green dot
 
 
+def test_estimate_modal_timer(empty_scene, addon, tmp_path):
+    """The UI path: invoke starts a worker thread, TIMER events poll it, the UI stays responsive."""
+    import time as _time
+    import bpy
+    _, obs = synthetic_observation()
+    p = tmp_path / "o.json"
+    p.write_text(json.dumps(obs))
+    bpy.ops.anthropose.import_landmarks(filepath=str(p))
+    wm_calls = []
+    wm = types.SimpleNamespace(event_timer_add=lambda *a, **k: "timer",
+                               event_timer_remove=lambda t: wm_calls.append("removed"),
+                               modal_handler_add=lambda op: wm_calls.append("modal"),
+                               progress_begin=lambda *a: None, progress_update=lambda *a: None,
+                               progress_end=lambda: wm_calls.append("end"))
+    ctx = types.SimpleNamespace(scene=bpy.context.scene, view_layer=bpy.context.view_layer, window=object(),
+                                window_manager=wm, area=None, preferences=bpy.context.preferences)
+    d = _driver(sub(addon, "blender.operators").ANTHROPOSE_OT_estimate)
+    d.bl_label = "Estimate"
+    assert d.invoke(ctx, None) == {"RUNNING_MODAL"}
+    s = bpy.context.scene.anthropose
+    assert s.running
+    assert d.modal(ctx, FakeEvent("MOUSEMOVE", "NOTHING")) == {"PASS_THROUGH"}  # UI events go on
+    t0 = _time.monotonic()
+    r = {"RUNNING_MODAL"}
+    while r == {"RUNNING_MODAL"} and _time.monotonic() - t0 < 60:
+        _time.sleep(0.05)
+        r = d.modal(ctx, FakeEvent("TIMER"))
+    assert r == {"FINISHED"}, d.reports
+    assert not s.running and s.rig is not None and wm_calls[-2:] == ["removed", "end"]
+    assert bpy.context.view_layer.objects.active == s.rig
+
+
 # --- install / uninstall -----------------------------------------------------------------
 def test_uninstall_reinstall_twice(addon, extension_zip):
     import bpy
@@ -410,3 +444,4 @@ def test_uninstall_reinstall_twice(addon, extension_zip):
     uninstall()
     assert not hasattr(bpy.types.Scene, "anthropose")
     assert sub(mod, "blender.overlay")._handle is None
+
