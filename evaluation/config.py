@@ -165,7 +165,6 @@ SCHEMA: dict = {
         "methods": (list, ["paper"], _methods),
         "max_hypotheses": (int, 8, _num(1, 64)),
         "options": (dict, {}, None),
-        "timeout_s": (NUM, 120.0, _num(0.0, 3600.0, lo_open=True)),
     },
     "real2d": {
         "datasets": (list, ["lsp", "coco"], _datasets),

@@ -169,15 +169,25 @@ def score_estimate(est: dict, t: dict, ctx: Context) -> dict:
             "truth_ratios": {n: true_ratios[n] for n in ctx.cover}}
 
 
+def estimate_function():
+    """``anthropose_addon.estimator.estimate`` (falls back to ``estimator.api.estimate`` until it is re-exported)."""
+    from anthropose_addon import estimator
+    fn = getattr(estimator, "estimate", None)
+    if fn is None:
+        from anthropose_addon.estimator import api
+        fn = api.estimate
+    return fn
+
+
 def run_methods(cfg: dict, obs: dict, score=None) -> dict:
     """Run every configured method on ``obs``; failures are recorded with their reason, never dropped."""
-    from anthropose_addon import estimator
     ec = cfg["estimator"]
+    estimate = estimate_function()
     out = {}
     for m in ec["methods"]:
         t0 = time.perf_counter()
         try:
-            est = estimator.estimate(obs, method=m, max_hypotheses=ec["max_hypotheses"], **ec["options"])
+            est = estimate(obs, method=m, max_hypotheses=ec["max_hypotheses"], **ec["options"])
             wall = (time.perf_counter() - t0) * 1e3
             row = {"ok": True, "error": None, "solve_ms": float(est.get("solve_ms", wall)), "wall_ms": wall,
                    "warnings": list(est.get("warnings", [])), "cadre_model": est.get("cadre_model")}
