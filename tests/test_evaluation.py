@@ -1,0 +1,235 @@
+"""Harness tests without Blender: metrics, samplers, config validation, BVH parsing (pure numpy)."""
+
+import math
+import textwrap
+
+import numpy as np
+import pytest
+
+from anthropose_addon.estimator import anthropometry, kinematics, limits, skeleton as sk
+from evaluation import metrics as M
+from evaluation import samplers as S
+from evaluation.config import ConfigError, load_config, validate
+
+
+# --- metrics -------------------------------------------------------------------------------------------------------
+def test_table6_la_row_is_3_09():
+    assert M.joint_angle_pe((13.60, -16.50, -65.00), (12.97, -15.37, -63.40)) == pytest.approx(3.09, abs=0.005)
+
+
+def test_angle_pe_zero_and_wrap():
+    assert M.joint_angle_pe((0, 0, 0), (0, 0, 0)) == 0.0
+    assert math.isnan(M.joint_angle_pe((1, 0, 0), (0, 0, 0)))
+    assert M.joint_angle_pe((179.0,), (-179.0,)) == pytest.approx(100 * 2 / 179)
+    assert M.angle_abs_error_deg({"le": [350.0]}, {"le": [10.0]})["le"] == pytest.approx([20.0])
+
+
+def test_ratio_pe_and_values():
+    assert M.ratio_pe(0.6517, 0.6553) == pytest.approx(0.5494, abs=1e-3)  # Table 5, LC/(UT+LT)
+    L = {s: 1.0 for s in sk.SEGMENT_NAMES} | {"LC": 3.0, "UT": 2.0, "LT": 4.0}
+    assert M.ratio_value("LC/(UT+LT)", L) == pytest.approx(0.5)
+    assert M.ratio_value("LC/UT", L) == pytest.approx(1.5)
+
+
+def test_table3_names_match_anthropometry():
+    fam = anthropometry.cadre_family(anthropometry.load_population("ansur2"))
+    assert M.table3_ratio_names(fam.mean) == list(anthropometry.ratio_table(fam).names)
+
+
+def test_pa_mpjpe_similarity_invariant():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(20, 3))
+    th = 0.7
+    R = np.array([[math.cos(th), -math.sin(th), 0], [math.sin(th), math.cos(th), 0], [0, 0, 1]])
+    assert M.pa_mpjpe(2.5 * X @ R.T + [1, 2, 3], X) == pytest.approx(0.0, abs=1e-9)
+    Y = X.copy()
+    Y[0] += [3.0, 0, 0]
+    assert M.pa_mpjpe(X, Y) > 0
+    assert M.reprojection_rms([[0, 0], [3, 4]], [[0, 0], [0, 0]]) == pytest.approx(math.sqrt(12.5))
+
+
+def test_summarize_ignores_missing():
+    s = M.summarize([1.0, None, 3.0, float("nan"), 2.0])
+    assert s["median"] == 2.0 and s["n"] == 3
+    assert M.summarize([])["median"] is None
+
+
+# --- samplers -----------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def pop():
+    return anthropometry.load_population("ansur2")
+
+
+def test_sampled_subjects_inside_hyperellipsoid(pop):
+    rng = np.random.default_rng(1)
+    for i in range(50):
+        s = S.sample_subject("sampled", rng, i, pop, max_mahalanobis=2.0)
+        assert s["mahalanobis"] <= 2.0 + 1e-9
+        assert S.mahalanobis(s["lengths_mm"], pop.mean, pop.cov) == pytest.approx(s["mahalanobis"])
+
+
+def test_cadre_subjects_cycle(pop):
+    fam = anthropometry.cadre_family(pop)
+    s = S.sample_subject("cadre", np.random.default_rng(0), 144, pop, fam)
+    assert s["index"] == 1 and np.allclose(s["lengths_mm"], fam.lengths[1])
+
+
+def test_uniform_poses_inside_limits_and_free_of_self_intersection(pop):
+    lim = limits.joint_limits()
+    L = pop.mean / sk.model_stature(pop.mean)
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        p = S.sample_pose("uniform", rng, L, lim, kinematics.forward)
+        assert np.all(p["angles"] >= lim.lower - 1e-12) and np.all(p["angles"] <= lim.upper + 1e-12)
+        assert not S.self_intersects(kinematics.forward(L, p["angles"]))
+    assert not S.self_intersects(kinematics.forward(L, np.zeros(41)))  # the rest pose is fine
+    p = S.sample_pose("table6", rng, L, lim, kinematics.forward)
+    assert np.all(p["angles"] >= lim.lower) and np.all(p["angles"] <= lim.upper)
+
+
+def test_self_intersection_detects_crossed_legs(pop):
+    L = pop.mean / sk.model_stature(pop.mean)
+    P = kinematics.forward(L, np.zeros(41))
+    Q = P.copy()
+    Q[sk.site_index("lk")] = P[sk.site_index("rk")]  # left thigh swung onto the right one
+    assert ("LUL", "RUL") in S.self_intersects(Q)
+
+
+def test_segment_distance_against_brute_force():
+    rng = np.random.default_rng(3)
+    A, B, C, D = (rng.normal(size=(30, 3)) for _ in range(4))
+    d = S._seg_seg_distance(A, B, C, D)
+    t = np.linspace(0, 1, 201)
+    for k in range(30):
+        p = A[k] + t[:, None] * (B[k] - A[k])
+        q = C[k] + t[:, None] * (D[k] - C[k])
+        brute = np.min(np.linalg.norm(p[:, None] - q[None], axis=2))
+        assert d[k] <= brute + 1e-9 and d[k] >= brute - 0.02
+
+
+def test_camera_fit_fills_image_and_projection_convention(pop):
+    L = pop.mean / sk.model_stature(pop.mean)
+    P = kinematics.forward(L, np.zeros(41), S.camera_rotation(30, 10, 5))
+    s, tx, ty = S.fit_camera(P, (640, 480), 32)
+    uv = S.project(P, s, tx, ty)
+    assert uv[:, 0].min() >= 32 - 1e-6 and uv[:, 0].max() <= 608 + 1e-6
+    assert uv[:, 1].min() == pytest.approx(32, abs=1e-6) and uv[:, 1].max() == pytest.approx(448, abs=1e-6)
+    assert uv[sk.site_index("vx"), 1] < uv[sk.site_index("la"), 1]  # head above the feet (y down)
+    assert np.allclose(uv[sk.site_index("wt")], (tx, ty))
+
+
+def test_parallel_marks_and_clicks():
+    P = np.zeros((len(sk.SITES), 3))
+    P[sk.site_index("le")] = (0, -1, 0.05)   # LUA nearly in the image plane
+    P[sk.site_index("lw")] = (0, -1, 1.05)   # LLA along the optical axis
+    clicked = {"ls": 0, "le": 0, "lw": 0}
+    assert S.parallel_segments(P, clicked, 15.0) == ["LUA"]
+    rng = np.random.default_rng(0)
+    clicks, hidden = S.simulate_clicks({"wt": (0, 0), "ls": (1, 1)}, rng, 0.0, 0.9, ("wt",))
+    assert "wt" in clicks and (("ls" in clicks) != ("ls" in hidden))
+    clicks, _ = S.simulate_clicks({"wt": (5.0, 5.0)}, rng, 0.0, 0.0)
+    assert clicks["wt"] == [5.0, 5.0]
+
+
+# --- config -------------------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("raw, key", [
+    ({"trails": 3}, "trails"),
+    ({"camera": {"azimuth": [0, 1]}}, "camera.azimuth"),
+    ({"trials": "ten"}, "trials"),
+    ({"trials": 0}, "trials"),
+    ({"camera": {"elevation_deg": [30, -30]}}, "camera.elevation_deg"),
+    ({"camera": {"roll_deg": [0, 500]}}, "camera.roll_deg"),
+    ({"observation": {"noise_px": -1.0}}, "observation.noise_px"),
+    ({"observation": {"sites": ["pv"]}}, "observation.sites"),
+    ({"estimator": {"methods": ["magic"]}}, "estimator.methods"),
+    ({"subjects": {"kind": "giants"}}, "subjects.kind"),
+    ({"render": {"images": True}}, "render.images"),
+    ({"camera": "front"}, "camera"),
+    ({"trials": 2, "render": {"images": 5}}, "render.images"),
+])
+def test_config_errors_name_the_key(raw, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        validate(raw)
+
+
+def test_shipped_configs_validate():
+    from evaluation.config import REPO
+    names = {p.stem for p in (REPO / "render_configs").glob("*.toml")}
+    assert {"default", "quick", "paper", "noise-sweep", "mocap", "real2d"} <= names
+    for n in names:
+        cfg = load_config(REPO / "render_configs" / f"{n}.toml")
+        assert cfg["name"] == n
+
+
+def test_bad_toml_file(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("trials = [")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(p)
+
+
+# --- BVH ----------------------------------------------------------------------------------------------------------
+BVH = textwrap.dedent("""\
+    HIERARCHY
+    ROOT Hips
+    {
+      OFFSET 0 0 0
+      CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation
+      JOINT Knee
+      {
+        OFFSET 0 -2 0
+        CHANNELS 3 Zrotation Yrotation Xrotation
+        End Site
+        {
+          OFFSET 0 -3 0
+        }
+      }
+    }
+    MOTION
+    Frames: 2
+    Frame Time: 0.01
+    1 2 3 0 0 0 0 0 0
+    0 0 0 90 0 0 0 0 90
+    """)
+
+
+def test_bvh_parser_and_forward_kinematics(tmp_path):
+    from evaluation.bvh import global_positions, read_bvh
+    f = tmp_path / "t.bvh"
+    f.write_text(BVH)
+    b = read_bvh(f)
+    assert [j.name for j in b.joints] == ["Hips", "Knee", "Knee_end"]
+    P = global_positions(b)
+    assert np.allclose(P[0], [[1, 2, 3], [1, 0, 3], [1, -3, 3]])
+    # frame 1: hips rotated 90 deg about Z: the knee offset (0,-2,0) -> (2,0,0); knee X 90 deg: (0,-3,0) -> (0,0,-3)
+    assert np.allclose(P[1, 1], [2, 0, 0])
+    assert np.allclose(P[1, 2], [2, 0, 0] + np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]]) @ [0, 0, -3])
+
+
+def test_mocap_retarget_on_real_clip(shared_dir):
+    from evaluation.bvh import bone_directions, read_bvh, retarget
+    b = read_bvh(shared_dir / "mocap" / "cmu_bvh_3dsmax" / "02_02.bvh")
+    segs, D = bone_directions(b, [0])
+    pop = anthropometry.load_population("ansur2")
+    L = pop.mean / sk.model_stature(pop.mean)
+    lim = limits.joint_limits()
+    a, R, rms = retarget(segs, D[0], L, lim, kinematics.forward)
+    assert np.all(a >= lim.lower - 1e-9) and np.all(a <= lim.upper + 1e-9)
+    assert rms < 15.0
+
+
+# --- failures ------------------------------------------------------------------------------------------------------
+def test_failed_estimate_is_recorded_not_dropped(tmp_path, monkeypatch):
+    from evaluation import trial
+    from evaluation.config import validate
+    from evaluation.runner import summarize_rows
+
+    def broken(obs, **kw):
+        raise RuntimeError("solver exploded")
+    monkeypatch.setattr(trial, "estimate_function", lambda: broken)
+    cfg = validate({"trials": 2, "estimator": {"methods": ["paper"]}})
+    ctx = trial.Context(cfg)
+    rows = [trial.run_trial(cfg, i, ctx) for i in range(2)]
+    s = summarize_rows(rows, ["paper"])["paper"]
+    assert s["failed"] == 2 and s["answered"] == 0
+    assert "RuntimeError: solver exploded" in s["failures"]
