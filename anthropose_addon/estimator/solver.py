@@ -84,17 +84,18 @@ _EYE3 = np.eye(3)
 BODIES: tuple[tuple[str, tuple[str, ...], int], ...] = (
     ("LT", ("wt", "lh", "rh"), 0), ("UT", ("wt", "sp"), 0),
     ("NK", ("sp", "at"), 1), ("HD", ("at", "vx", "ly", "ry"), 1),
-    ("LC", ("sp", "ls"), 2), ("LUA", ("ls", "le"), 2), ("LLA", ("le", "lw"), 2), ("LHD", ("lw", "lhd"), 2),
-    ("RC", ("sp", "rs"), 3), ("RUA", ("rs", "re"), 3), ("RLA", ("re", "rw"), 3), ("RHD", ("rw", "rhd"), 3),
+    ("LC", ("sp", "ls"), 0), ("LUA", ("ls", "le"), 2), ("LLA", ("le", "lw"), 2), ("LHD", ("lw", "lhd"), 2),
+    ("RC", ("sp", "rs"), 0), ("RUA", ("rs", "re"), 3), ("RLA", ("re", "rw"), 3), ("RHD", ("rw", "rhd"), 3),
     ("LUL", ("lh", "lk"), 4), ("LLL", ("lk", "la"), 4), ("LF", ("la", "lf"), 4),
     ("RUL", ("rh", "rk"), 5), ("RLL", ("rk", "ra"), 5), ("RF", ("ra", "rf"), 5),
 )
 N_CHAINS = 6
-CHAIN_JOINTS = (("wt",), ("sp", "at"), ("lc", "ls", "le", "lw"), ("rc", "rs", "re", "rw"),
+MINOR_BODIES = ("LHD", "RHD", "HD")
+CHAIN_JOINTS = (("wt", "lc", "rc"), ("sp", "at"), ("ls", "le", "lw"), ("rs", "re", "rw"),
                 ("lh", "lk", "la"), ("rh", "rk", "ra"))
 # The chain a clicked site's image residual belongs to (the body it ends).
 SITE_CHAIN = {"wt": 0, "lh": 0, "rh": 0, "sp": 0, "at": 1, "vx": 1, "ly": 1, "ry": 1,
-              "ls": 2, "le": 2, "lw": 2, "lhd": 2, "rs": 3, "re": 3, "rw": 3, "rhd": 3,
+              "ls": 0, "le": 2, "lw": 2, "lhd": 2, "rs": 0, "re": 3, "rw": 3, "rhd": 3,
               "lk": 4, "la": 4, "lf": 4, "rk": 5, "ra": 5, "rf": 5}
 # Sites of the torso treated as one rigid body when seeding the global rotation.
 TORSO_SEED_SITES = ("wt", "lh", "rh", "sp", "ls", "rs")
@@ -164,11 +165,16 @@ class Problem:
     gauge_weight: float = 100.0
     depth_weight: float = 1.0
     forced_weight: float = 30.0
+    limit_weight: float = 200.0
+    length_prior: float = 5.0
+    length_weight: float = 200.0
 
     def __post_init__(self):
         self.obs = np.array([_SITE[s] for s in self.sites], dtype=int)
         self.uv = np.asarray(self.uv, dtype=float)
         self.site_chain = np.array([SITE_CHAIN[s] for s in self.sites], dtype=int)
+        first = [KIN.type_of_segment.tolist().index(t) for t in range(N_TYPES)]
+        self.log_type0 = np.log(np.asarray(self.lengths0, dtype=float)[first])
         self.forced_pairs = []
         for seg, sign in self.forced.items():
             sg = sk.segment(seg)
@@ -206,23 +212,29 @@ def _pose(prob: Problem, X, R_ref):
     return L, P, R, R0, G
 
 
-def residuals(prob: Problem, X, R_ref, edges=(), targets=None, with_image=True):
+def residuals(prob: Problem, X, R_ref, edges=(), targets=None, with_image=True, site_mask=None,
+              prior=None, signs=None):
     """Stacked residuals r (B, m) and Jacobian J (B, m, N_PARAMS).
 
-    Residual blocks, all in pixels: image (2 per clicked site), depth
-    targets (one per edge, initial-pose stage only), forced depth signs
-    (hinge), gauge, covering ratios (hinge).
+    Residual blocks, all in pixels: image (2 per clicked site, or those in
+    ``site_mask``), depth targets (one per edge, initial-pose stage only),
+    forced depth signs (hinge), joint limits (hinge), length bounds
+    (hinge), an optional prior ``(weights (41,), centre (41,))`` on the
+    angles, the gauge, covering ratios (hinge), and with ``signs = (i, j,
+    sign (B, K))`` hinges that keep the depth order of site pairs (a
+    hypothesis stays in its own depth-sign basin while it is refined).
     """
     B = X.shape[0]
     s = np.exp(X[:, I_LOGS])
     L, P, R, R0, G = _pose(prob, X, R_ref)
-    o = prob.obs
+    o = prob.obs if site_mask is None else prob.obs[site_mask]
+    uv = prob.uv if site_mask is None else prob.uv[site_mask]
     rs, js = [], []
     if with_image:
         n = len(o)
         r_img = np.empty((B, n, 2))
-        r_img[:, :, 0] = X[:, None, I_TX] + s[:, None] * P[:, o, 0] - prob.uv[None, :, 0]
-        r_img[:, :, 1] = X[:, None, I_TY] - s[:, None] * P[:, o, 1] - prob.uv[None, :, 1]
+        r_img[:, :, 0] = X[:, None, I_TX] + s[:, None] * P[:, o, 0] - uv[None, :, 0]
+        r_img[:, :, 1] = X[:, None, I_TY] - s[:, None] * P[:, o, 1] - uv[None, :, 1]
         J = np.zeros((B, n, 2, N_PARAMS))
         J[:, :, 0, I_LOGS] = s[:, None] * P[:, o, 0]
         J[:, :, 1, I_LOGS] = -s[:, None] * P[:, o, 1]
@@ -253,8 +265,32 @@ def residuals(prob: Problem, X, R_ref, edges=(), targets=None, with_image=True):
         active = val < 0
         r = np.where(active, w * s[:, None] * val, 0.0)
         J = np.zeros((B, len(ii), N_PARAMS))
+        J[:, :, I_LOGS] = r
         J[:, :, 3:] = (active * w * s[:, None] * sg[None])[:, :, None] * np.moveaxis(G[:, :, jj, 2] - G[:, :, ii, 2], 1, 2)
         rs.append(r)
+        js.append(J)
+    # joint limits (hinge): zero inside [lower, upper]
+    th = X[:, I_THETA]
+    lo_, hi_ = prob.limits[:, 0], prob.limits[:, 1]
+    viol = th - np.clip(th, lo_, hi_)
+    w = prob.limit_weight
+    rs.append(w * viol)
+    J = np.zeros((B, N_DOF, N_PARAMS))
+    J[:, np.arange(N_DOF), 6 + np.arange(N_DOF)] = w * (viol != 0)
+    js.append(J)
+    # length bounds (hinge) on log L of every length type
+    logL = prob.log_type0[None, :] + X[:, I_U]
+    viol = logL - np.clip(logL, prob.log_bounds[:, 0], prob.log_bounds[:, 1])
+    w = prob.length_weight
+    rs.append(w * viol)
+    J = np.zeros((B, N_TYPES, N_PARAMS))
+    J[:, np.arange(N_TYPES), I_U.start + np.arange(N_TYPES)] = w * (viol != 0)
+    js.append(J)
+    if prior is not None:
+        pw, pc = prior
+        rs.append(pw[None] * (th - pc[None]))
+        J = np.zeros((B, N_DOF, N_PARAMS))
+        J[:, np.arange(N_DOF), 6 + np.arange(N_DOF)] = pw[None]
         js.append(J)
     # gauge: mean log-length offset is zero
     r = prob.gauge_weight * X[:, I_U].mean(axis=1, keepdims=True)
@@ -279,11 +315,32 @@ def residuals(prob: Problem, X, R_ref, edges=(), targets=None, with_image=True):
             J[:, k, I_U] = prob.ratio_weight * active[:, None] * (dn - dd)
         rs.append(r)
         js.append(J)
+    if signs is not None:
+        ii, jj, sg = signs
+        w = prob.forced_weight
+        val = sg * (P[:, jj, 2] - P[:, ii, 2])
+        active = val < 0
+        r = np.where(active, w * s[:, None] * val, 0.0)
+        J = np.zeros((B, len(ii), N_PARAMS))
+        J[:, :, I_LOGS] = r
+        J[:, :, 3:] = (active * w * s[:, None] * sg)[:, :, None] * np.moveaxis(G[:, :, jj, 2] - G[:, :, ii, 2], 1, 2)
+        rs.append(r)
+        js.append(J)
+    # weak pull of the lengths toward their initial estimate (zero when it is right)
+    rs.append(prob.length_prior * X[:, I_U])
+    J = np.zeros((B, N_TYPES, N_PARAMS))
+    J[:, np.arange(N_TYPES), I_U.start + np.arange(N_TYPES)] = prob.length_prior
+    js.append(J)
     return np.concatenate(rs, axis=1), np.concatenate(js, axis=1)
 
 
-def levenberg_marquardt(fun, X, free, lo, hi, max_iter=40, tol=1e-10):
-    """Bounded Levenberg-Marquardt on a batch of independent problems.
+def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-10, max_rot_step=0.5):
+    """Levenberg-Marquardt on a batch of independent least-squares problems.
+
+    Inequality constraints (joint limits, length bounds, ratio bands) enter
+    ``fun`` as hinge residuals that are zero inside the feasible set, so the
+    iteration itself is unconstrained; this avoids the stalls of projected
+    steps that strand a joint on its limit in the wrong basin.
 
     Parameters
     ----------
@@ -291,12 +348,11 @@ def levenberg_marquardt(fun, X, free, lo, hi, max_iter=40, tol=1e-10):
         ``fun(X, lanes) -> (r (b, m), J (b, m, p))`` for the rows ``lanes``
         of the batch (X has b rows).
     X : ndarray, shape (B, p)
-        Starting points (modified copy returned).
+        Starting points (a modified copy is returned).
     free : ndarray of bool, shape (p,)
         Parameters that may change.
-    lo, hi : ndarray, shape (p,) or (B, p)
-        Bounds; variables at a bound whose gradient points outward are held
-        for that step (a projected active-set step).
+    max_rot_step : float
+        Largest change of a rotation parameter in one step, radians.
 
     Returns
     -------
@@ -304,16 +360,16 @@ def levenberg_marquardt(fun, X, free, lo, hi, max_iter=40, tol=1e-10):
     cost : ndarray, shape (B,)
         Sum of squared residuals at X.
     """
-    X = np.clip(np.array(X, dtype=float), lo, hi)
+    X = np.array(X, dtype=float)
     B, p = X.shape
+    fi = np.flatnonzero(free)
+    rot = np.isin(fi, np.arange(3, 6 + N_DOF))          # rotation parameters among the free ones
     r, J = fun(X, np.arange(B))
-    J[:, :, ~free] = 0.0
+    J = J[:, :, fi]
     cost = np.einsum("bm,bm->b", r, r)
     lam = np.full(B, 1e-3)
     active = np.ones(B, dtype=bool)
-    eye = np.eye(p)
-    lo_b = np.broadcast_to(lo, X.shape)
-    hi_b = np.broadcast_to(hi, X.shape)
+    eye = np.eye(fi.size)
     for _ in range(max_iter):
         idx = np.flatnonzero(active)
         if idx.size == 0:
@@ -322,27 +378,29 @@ def levenberg_marquardt(fun, X, free, lo, hi, max_iter=40, tol=1e-10):
         Jt_ = Ja.transpose(0, 2, 1)
         g = np.matmul(Jt_, ra[..., None])[..., 0]
         H = np.matmul(Jt_, Ja)
-        Xa = X[idx]
-        hold = ((Xa <= lo_b[idx] + 1e-12) & (g > 0)) | ((Xa >= hi_b[idx] - 1e-12) & (g < 0)) | ~free[None, :]
-        g = np.where(hold, 0.0, g)
-        keep = ~hold
-        H = H * keep[:, :, None] * keep[:, None, :]
         d = np.einsum("bpp->bp", H)
-        A = H + (lam[idx, None] * (d + 1e-9) + 1e-12)[:, :, None] * eye[None] + hold[:, :, None] * eye[None]
+        # Marquardt scaling, floored so that weakly observed parameters are still damped.
+        d = np.maximum(d, 1e-6 * d.max(axis=1, keepdims=True) + 1e-12)
+        A = H + (lam[idx, None] * d)[:, :, None] * eye[None]
         step = -np.linalg.solve(A, g[..., None])[..., 0]
-        Xt = np.clip(Xa + step, lo_b[idx], hi_b[idx])
+        # Rotations change by at most max_rot_step per step: the model is far from linear beyond.
+        if rot.any():
+            big = np.abs(step[:, rot]).max(axis=1)
+            step *= np.minimum(1.0, max_rot_step / np.maximum(big, 1e-300))[:, None]
+        Xt = X[idx].copy()
+        Xt[:, fi] += step
         rt, Jt = fun(Xt, idx)
-        Jt[:, :, ~free] = 0.0
+        Jt = Jt[:, :, fi]
         ct = np.einsum("bm,bm->b", rt, rt)
         ok = ct < cost[idx]
         acc = idx[ok]
         gain = cost[acc] - ct[ok]
         X[acc], r[acc], J[acc], cost[acc] = Xt[ok], rt[ok], Jt[ok], ct[ok]
-        lam[acc] *= 0.3
+        lam[acc] = np.maximum(lam[acc] * 0.3, 1e-9)
         lam[idx[~ok]] *= 8.0
         done = np.zeros(B, dtype=bool)
-        done[acc] = gain <= tol * (1.0 + cost[acc])
-        done[idx[~ok]] = lam[idx[~ok]] > 1e8
+        done[acc] = (gain <= tol * (1.0 + cost[acc])) | (cost[acc] < 1e-14)
+        done[idx[~ok]] = lam[idx[~ok]] > 1e10
         active &= ~done
     return X, cost
 
@@ -370,7 +428,7 @@ def _yaw(deg):
     return rotation_matrix(np.array([[0, 1.0, 0]]), np.array([math.radians(deg)]))[0]
 
 
-def root_seeds(prob: Problem, s, t, max_seeds=4):
+def root_seeds(prob: Problem, s, t, max_seeds=12):
     """Global rotations to start from: Kabsch fits of the rest torso to each
     choice of depth signs among the clicked torso sites (§4.4 applied to the
     rigid torso); or, with fewer than three usable torso sites, eight yaws."""
@@ -399,7 +457,7 @@ def root_seeds(prob: Problem, s, t, max_seeds=4):
             fits.sort(key=lambda f: f[0])
             seeds = []
             for err, R in fits:
-                if all(np.linalg.norm(R - S, ord="fro") > 0.5 for S in seeds):
+                if all(np.linalg.norm(R - S, ord="fro") > 0.15 for S in seeds):
                     seeds.append(R)
                 if len(seeds) >= max_seeds:
                     break
@@ -407,7 +465,55 @@ def root_seeds(prob: Problem, s, t, max_seeds=4):
     return [_yaw(a) for a in (0, 180, 90, -90, 45, -45, 135, -135)][: max(max_seeds, 4) * 2]
 
 
-def make_edges(prob: Problem, s, branch_ratio=0.15):
+def torso_hypotheses(prob: Problem, s, t, edges):
+    """Global-rotation seeds and torso depth targets, one per sign choice (§4.4 on the torso).
+
+    Every sign combination of the torso's branching edges gives 3D torso
+    points (image x, y and the accumulated depths); a Kabsch fit of the rest
+    torso to them seeds the global rotation.  Without three usable torso
+    points, eight yaws are tried for each combination instead.
+    """
+    rest = sk.rest_sites(prob.lengths0)
+    xy = _unproject(prob, s, t)
+    idx = {n: k for k, n in enumerate(prob.sites)}
+    torso = [k for k, e in enumerate(edges) if e.chain == 0]
+    branching = [k for k in torso if edges[k].branch]
+    names = [n for n in TORSO_SEED_SITES if n in idx]
+    seeds, targets = [], []
+    for signs in itertools.product((1.0, -1.0), repeat=len(branching)):
+        tg = np.zeros(len(edges))
+        for k, e in enumerate(edges):
+            if e.forced:
+                tg[k] = e.forced * e.dz
+        for sg, k in zip(signs, branching):
+            tg[k] = sg * edges[k].dz
+        # depths by walking the torso edges from the first clicked site
+        z = {}
+        if names:
+            z[names[0]] = 0.0
+            for _ in range(len(torso)):
+                for k in torso:
+                    a, b = sk.SITES[edges[k].i], sk.SITES[edges[k].j]
+                    if a in z and b not in z:
+                        z[b] = z[a] + tg[k]
+                    elif b in z and a not in z:
+                        z[a] = z[b] - tg[k]
+        pts = [n for n in names if n in z]
+        Rs = []
+        if len(pts) >= 3:
+            A = np.array([rest[_SITE[n]] for n in pts])
+            Q = np.array([[*xy[idx[n]], z[n]] for n in pts])
+            if np.linalg.matrix_rank(Q[:, :2] - Q[:, :2].mean(0), tol=1e-3) >= 2:
+                Rs = [_kabsch(A, Q)[0]]
+        if not Rs:
+            Rs = [_yaw(a) for a in (0, 180, 90, -90, 45, -45, 135, -135)]
+        for R in Rs:
+            seeds.append(R)
+            targets.append(tg)
+    return seeds, np.array(targets)
+
+
+def make_edges(prob: Problem, s, branch_ratio=0.08):
     """Depth-difference edges between clicked sites of each rigid body."""
     rest = sk.rest_sites(prob.lengths0)
     clicked = {n: prob.uv[k] for k, n in enumerate(prob.sites)}
@@ -418,13 +524,16 @@ def make_edges(prob: Problem, s, branch_ratio=0.15):
             D = float(np.linalg.norm(rest[_SITE[b]] - rest[_SITE[a]]))
             d = float(np.linalg.norm(clicked[b] - clicked[a])) / s
             dz = math.sqrt(max(D * D - d * d, 0.0))
-            parallel = body in prob.parallel
-            forced = 0
             sg = sk.segment(body)
-            if body in prob.forced and (sg.proximal, sg.distal) in ((a, b), ("lc", b), ("rc", b)):
-                forced = prob.forced[body]
+            is_segment = (sg.proximal, sg.distal) in ((a, b), ("lc", b), ("rc", b))
+            parallel = is_segment and body in prob.parallel   # the mark is about the segment only
+            forced = prob.forced.get(body, 0) if is_segment else 0
+            # Hands and eyes are short and rarely decide a pose: they follow their limb's fit
+            # instead of doubling the number of options.
+            minor = body in MINOR_BODIES
             edges.append(Edge(_SITE[a], _SITE[b], chain, body, 0.0 if parallel else dz,
-                              branch=(not parallel and forced == 0 and dz > branch_ratio * D), forced=forced))
+                              branch=(not parallel and not minor and forced == 0 and dz > branch_ratio * D),
+                              forced=forced))
     return edges
 
 
@@ -473,85 +582,99 @@ def start_vector(s, t):
     return x
 
 
-def bounds(prob: Problem, free_lengths=True):
-    lo = np.full(N_PARAMS, -np.inf)
-    hi = np.full(N_PARAMS, np.inf)
-    lo[I_THETA], hi[I_THETA] = prob.limits[:, 0], prob.limits[:, 1]
-    base = np.log(prob.lengths0[[KIN.type_of_segment.tolist().index(t) for t in range(N_TYPES)]])
-    if free_lengths:
-        lo[I_U] = prob.log_bounds[:, 0] - base
-        hi[I_U] = prob.log_bounds[:, 1] - base
-    else:
-        lo[I_U] = hi[I_U] = 0.0
-    lo[I_LOGS] = -30.0
-    hi[I_LOGS] = 30.0
-    return lo, hi
-
-
 @dataclass
 class Candidates:
     X: np.ndarray          # (M, N_PARAMS)
     R_ref: np.ndarray      # (M, 3, 3)
     score: np.ndarray      # (M,) initial-pose stage cost
-    signs: list            # per candidate: tuple of edge signs
+    signs: list            # per candidate: (seed, option of each limb)
+    lanes: dict = None     # the initial-pose batch, for diagnostics
 
 
-def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=4, max_iter=30):
-    """Step 3 (§4.4): whole-body starting poses, best first."""
-    seeds = root_seeds(prob, s, t, max_seeds)
-    edges = make_edges(prob, s)
-    # Root-chain edge signs come from each seed; the other chains branch.
-    chain_edges = [[k for k, e in enumerate(edges) if e.chain == c and e.branch] for c in range(N_CHAINS)]
-    for c in range(1, N_CHAINS):
-        chain_edges[c] = chain_edges[c][:4]   # at most 16 options per limb
-    n_opt = [1] + [2 ** len(chain_edges[c]) for c in range(1, N_CHAINS)]
-    C = max(n_opt)
+def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=60, torso_prior=1.0):
+    """Step 3 (§4.4): whole-body starting poses, best first.
+
+    Phase A fits the torso (global rotation, waist) to the torso's clicks
+    and depth targets, once per seed.  Phase B fixes the torso and fits
+    every limb under every sign choice of its segments: lane b of a seed
+    gives limb c its option ``b mod 2^k_c``, and because the limbs do not
+    interact once the torso is fixed, one batch of max_c 2^k_c lanes per
+    seed scores all options of all limbs.  Candidates combine, per seed,
+    the best-scoring options of each limb.
+    """
+    # Depth targets: the torso's, the limbs' branching segments, and the ones whose depth is known
+    # (marked parallel: zero; forced by the user).  A short segment with an unknown sign gets none.
+    edges = [e for e in make_edges(prob, s) if e.branch or e.forced or e.dz == 0.0]
+    E, F = len(edges), len(prob.forced_pairs)
+    n = len(prob.obs)
+    seeds, base_targets = torso_hypotheses(prob, s, t, edges)
     S = len(seeds)
+    # --- phase A: the torso, one lane per seed
+    root_edges = [k for k, e in enumerate(edges) if e.chain == 0]
+    RA = np.array(seeds)
+    XA = np.tile(start_vector(s, t), (S, 1))
+    freeA = np.zeros(N_PARAMS, dtype=bool)
+    freeA[[I_TX, I_TY]] = True
+    freeA[I_ROOT] = True
+    freeA[I_THETA] = CHAIN_DOFS[0]
+    maskA = prob.site_chain == 0
+    pw = np.where(CHAIN_DOFS[0], torso_prior, 0.0)
+    edgesA = [edges[k] for k in root_edges]
+    tA = base_targets[:, root_edges]
+
+    def funA(X, lanes):
+        return residuals(prob, X, RA[lanes], edgesA, tA[lanes], site_mask=maskA, prior=(pw, np.zeros(N_DOF)))
+
+    XA, costA = levenberg_marquardt(funA, XA, freeA, max_iter=max_iter)
+    # Keep the torso fits that explain the torso (a few; a mirrored torso can fit as well).
+    order = np.argsort(costA)
+    PA = _pose(prob, XA, RA)[1]
+    keep = []
+    for k in order:
+        if costA[k] > 4.0 * costA[order[0]] + 50.0 or len(keep) >= max_seeds:
+            break
+        if all(np.abs(PA[k] - PA[m]).max() > 0.01 for m in keep):   # distinct torso poses only
+            keep.append(k)
+    XA, costA, RA, base_targets = XA[keep], costA[keep], RA[keep], base_targets[keep]
+    S = len(keep)
+    # --- phase B: every limb option, torso fixed
+    # At most three branching segments per limb (8 options), the deepest ones; others keep no target.
+    branch = [sorted([k for k, e in enumerate(edges) if e.chain == c and e.branch],
+                     key=lambda k: -edges[k].dz)[:3] for c in range(N_CHAINS)]
+    n_opt = [1] + [2 ** len(branch[c]) for c in range(1, N_CHAINS)]
+    C = max(n_opt)
     B = S * C
-    R_ref = np.repeat(np.array(seeds), C, axis=0)
-    targets = np.zeros((B, len(edges)))
-    rest = sk.rest_sites(prob.lengths0)
-    for k, e in enumerate(edges):
-        if e.forced:
-            targets[:, k] = e.forced * e.dz
-        elif e.chain == 0 or not e.branch:
-            # the seed's own sign (torso) or the rest-pose sign (small depth)
-            for si, Rs in enumerate(seeds):
-                dz_seed = (Rs @ (rest[e.j] - rest[e.i]))[2]
-                targets[si * C:(si + 1) * C, k] = math.copysign(e.dz, dz_seed) if e.chain == 0 else 0.0
+    RB = np.repeat(RA, C, axis=0)
+    XB = np.repeat(XA, C, axis=0)
+    targets = np.repeat(base_targets, C, axis=0)
     lane_option = np.zeros((B, N_CHAINS), dtype=int)
     for c in range(1, N_CHAINS):
         opts = (np.arange(B) % C) % n_opt[c]
         lane_option[:, c] = opts
-        for bit, k in enumerate(chain_edges[c]):
-            sign = np.where((opts >> bit) & 1, -1.0, 1.0)
-            targets[:, k] = sign * edges[k].dz
-    X0 = np.tile(start_vector(s, t), (B, 1))
-    lo, hi = bounds(prob, free_lengths=False)
-    free = np.ones(N_PARAMS, dtype=bool)
-    free[I_LOGS] = False
-    free[I_U] = False
+        for bit, k in enumerate(branch[c]):
+            targets[:, k] = np.where((opts >> bit) & 1, -1.0, 1.0) * edges[k].dz
+    freeB = np.zeros(N_PARAMS, dtype=bool)
+    freeB[I_THETA] = CHAIN_DOFS[1:].any(axis=0)
 
-    def fun(X, lanes):
-        return residuals(prob, X, R_ref[lanes], edges, targets[lanes])
+    def funB(X, lanes):
+        return residuals(prob, X, RB[lanes], edges, targets[lanes])
 
-    X, _ = levenberg_marquardt(fun, X0, free, lo, hi, max_iter=max_iter)
-    r, _ = fun(X, np.arange(B))
-    # Per-chain costs of every lane.
-    n = len(prob.obs)
+    XB, _ = levenberg_marquardt(funB, XB, freeB, max_iter=max_iter)
+    r, _ = funB(XB, np.arange(B))
     r_img = r[:, :2 * n].reshape(B, n, 2)
-    r_edge = r[:, 2 * n:2 * n + len(edges)]
+    r_edge = r[:, 2 * n:2 * n + E]
+    r_lim = r[:, 2 * n + E + F:2 * n + E + F + N_DOF]
     chain_cost = np.zeros((B, N_CHAINS))
     for c in range(N_CHAINS):
         chain_cost[:, c] = (r_img[:, prob.site_chain == c] ** 2).sum(axis=(1, 2))
         ks = [k for k, e in enumerate(edges) if e.chain == c]
         if ks:
             chain_cost[:, c] += (r_edge[:, ks] ** 2).sum(axis=1)
-    # Best lane for every (seed, chain, option), then combine options.
+        chain_cost[:, c] += (r_lim[:, CHAIN_DOFS[c]] ** 2).sum(axis=1)
+    # --- combine the best options of every limb, per seed
     cands = []
     for si in range(S):
         lanes = np.arange(si * C, (si + 1) * C)
-        root_lane = lanes[np.argmin(chain_cost[lanes, 0])]
         per_chain = []
         for c in range(1, N_CHAINS):
             opts = []
@@ -562,23 +685,25 @@ def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=4, max_iter=
             opts.sort()
             per_chain.append(opts[:3])
         for combo in itertools.product(*per_chain):
-            total = chain_cost[root_lane, 0] + sum(o[0] for o in combo)
-            cands.append((total, si, root_lane, combo))
+            total = chain_cost[si * C, 0] + sum(o[0] for o in combo)
+            cands.append((total, si, combo))
     cands.sort(key=lambda c: c[0])
     cands = cands[:max_candidates]
     Xc = np.empty((len(cands), N_PARAMS))
     Rc = np.empty((len(cands), 3, 3))
     score = np.empty(len(cands))
     signs = []
-    for m, (total, si, root_lane, combo) in enumerate(cands):
-        x = X[root_lane].copy()
+    for m, (total, si, combo) in enumerate(cands):
+        x = XA[si].copy()
         for c, (_, b, _) in enumerate(combo, start=1):
-            x[I_THETA][CHAIN_DOFS[c]] = X[b, I_THETA][CHAIN_DOFS[c]]
+            x[I_THETA][CHAIN_DOFS[c]] = XB[b, I_THETA][CHAIN_DOFS[c]]
         Xc[m] = x
-        Rc[m] = R_ref[root_lane]
+        Rc[m] = RA[si]
         score[m] = total
         signs.append((si,) + tuple(o[2] for o in combo))
-    return Candidates(Xc, Rc, score, signs)
+    return Candidates(Xc, Rc, score, signs, lanes=dict(X=XB, R_ref=RB, targets=targets, edges=edges,
+                                                        chain_cost=chain_cost, lane_option=lane_option,
+                                                        XA=XA, costA=costA))
 
 
 # ---------------------------------------------------------------------------
@@ -611,17 +736,27 @@ class Hypothesis:
         return self.x[I_THETA].copy()
 
 
-def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter=60):
-    """Step 4 (§4.3): minimise the reprojection error subject to the constraints."""
-    lo, hi = bounds(prob, free_lengths)
+def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter=60, keep_signs=None):
+    """Step 4 (§4.3): minimise the reprojection error subject to the constraints.
+
+    ``keep_signs`` (a list of :class:`Edge`) holds each hypothesis to the depth
+    order it starts with on those site pairs (a hinge, zero at the truth).
+    """
     free = np.ones(N_PARAMS, dtype=bool)
     free[I_LOGS] = free_scale
     free[I_U] = free_lengths
+    signs = None
+    if keep_signs:
+        ii = np.array([e.i for e in keep_signs])
+        jj = np.array([e.j for e in keep_signs])
+        P = _pose(prob, X, R_ref)[1]
+        sg = np.sign(P[:, jj, 2] - P[:, ii, 2])
+        signs = (ii, jj, sg)
 
     def fun(Z, lanes):
-        return residuals(prob, Z, R_ref[lanes])
+        return residuals(prob, Z, R_ref[lanes], signs=None if signs is None else (ii, jj, sg[lanes]))
 
-    return levenberg_marquardt(fun, X, free, lo, hi, max_iter=max_iter)
+    return levenberg_marquardt(fun, X, free, max_iter=max_iter)
 
 
 def describe(prob: Problem, X, R_ref, cost):
@@ -670,7 +805,8 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
     t0 = initial_translation(prob)
     cand = initial_poses(prob, s0, t0, max_candidates=max(max_candidates, max_hypotheses))
     if optimise:
-        X, cost = refine(prob, cand.X, cand.R_ref, free_lengths=free_lengths, max_iter=max_iter)
+        keep = [e for e in cand.lanes["edges"] if e.branch]
+        X, cost = refine(prob, cand.X, cand.R_ref, free_lengths=free_lengths, max_iter=max_iter, keep_signs=keep)
     else:
         X = cand.X
         r, _ = residuals(prob, X, cand.R_ref)
@@ -684,13 +820,12 @@ def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_cha
     R = np.asarray(R_ref, dtype=float)[None]
     if flip_chain_edges is not None:
         edges, targets, chain = flip_chain_edges
-        lo, hi = bounds(prob, free_lengths=False)
         free = np.zeros(N_PARAMS, dtype=bool)
         free[I_THETA] = CHAIN_DOFS[chain]
 
         def fun(Z, lanes):
             return residuals(prob, Z, R, edges, targets[None, :])
 
-        X, _ = levenberg_marquardt(fun, X, free, lo, hi, max_iter=max_iter)
+        X, _ = levenberg_marquardt(fun, X, free, max_iter=max_iter)
     X, cost = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter)
     return describe(prob, X, R, cost)[0]
