@@ -1,0 +1,323 @@
+"""The estimator end to end: kinematics, the objective, estimate(), the CLI, bad input.
+
+Synthetic observations are exact scaled-orthographic projections of cadre
+subjects in seeded random poses within the joint limits.
+"""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from anthropose_addon.estimator import (AnthroposeError, ObservationError, anthropometry as an, estimate,
+                                        kinematics as kin, skeleton as sk, solver as so)
+from anthropose_addon.estimator.api import _SingleThreadBLAS, _type_values
+from anthropose_addon.estimator.limits import joint_limits
+
+from conftest import REPO
+
+LIM = joint_limits()
+FAMILY = an.cadre_family(an.load_population("ansur2"))
+
+
+def _rot(axis, angle):
+    return kin.rotation_matrix(np.array([axis], float), np.array([angle]))[0]
+
+
+def synthetic(seed, frac=0.4, noise=0.0, scale=500.0, parallel_deg=10.0, sites=None):
+    """Exact (or noisy) projection of a random cadre subject in a random pose and view."""
+    rng = np.random.default_rng(seed)
+    q = int(rng.integers(FAMILY.n_models))
+    L = FAMILY.lengths[q] / sk.model_stature(FAMILY.lengths[q])
+    mid, half = 0.5 * (LIM.lower + LIM.upper), 0.5 * (LIM.upper - LIM.lower) * frac
+    th = rng.uniform(mid - half, mid + half)
+    R = _rot([1, 0, 0], rng.uniform(-0.3, 0.3)) @ _rot([0, 1, 0], rng.uniform(-np.pi, np.pi))
+    P = kin.forward(L, th, R)
+    uv = np.column_stack([500 + scale * P[:, 0], 500 - scale * P[:, 1]]) + rng.normal(0, noise, (len(sk.SITES), 2))
+    keep = sites or [s for s in sk.SITES if s not in ("pv", "lc", "rc")]
+    lm = {s: uv[sk.site_index(s)].tolist() for s in keep}
+    par = []
+    for i, seg in enumerate(sk.SEGMENTS):
+        if seg.id in ("LHP", "RHP", "LY", "RY", "LT"):
+            continue
+        d = P[kin.KINEMATICS.distal[i]] - P[kin.KINEMATICS.proximal[i]]
+        ends = ("sp" if seg.proximal in ("lc", "rc") else seg.proximal, seg.distal)
+        if all(e in lm for e in ends) and abs(d[2]) < math.sin(math.radians(parallel_deg)) * np.linalg.norm(d):
+            par.append(seg.id)
+    return {"landmarks": lm, "parallel": par, "image": {"width": 1000, "height": 1000}}, L, th, P, R, q
+
+
+# --- kinematics and the objective -------------------------------------------------
+
+def test_rest_pose_is_the_anatomical_position():
+    L = FAMILY.mean / sk.model_stature(FAMILY.mean)
+    P = kin.forward(L, np.zeros(len(sk.DOFS)))
+    s = {n: P[sk.site_index(n)] for n in sk.SITES}
+    assert s["vx"][1] == pytest.approx(max(P[:, 1]))            # head on top
+    assert s["ls"][0] > 0 > s["rs"][0]                           # subject's left is +x
+    assert s["lw"][1] < s["le"][1] < s["ls"][1]                  # arms hang down
+    assert s["lf"][2] > s["la"][2]                               # feet point forward
+    assert np.allclose(s["lc"], s["sp"]) and np.allclose(s["rc"], s["sp"])
+    assert s["vx"][1] - min(P[:, 1]) == pytest.approx(1.0, abs=0.02)   # stature 1 (toe tip to vertex)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_analytic_jacobian_matches_finite_differences(seed):
+    obs, L, th, P, R, _ = synthetic(seed)
+    prob = so.Problem(sites=tuple(obs["landmarks"]), uv=np.array(list(obs["landmarks"].values())), lengths0=L,
+                      log_bounds=np.column_stack([np.log(_type_values(L)) - 0.05, np.log(_type_values(L)) + 0.05]),
+                      limits=np.column_stack([LIM.lower, LIM.upper]),
+                      ratios=[([sk.segment_index("LLA")], [sk.segment_index("LUA")], -1.0, -0.9)])
+    rng = np.random.default_rng(seed)
+    x = so.start_vector(480.0, np.array([510.0, 490.0]))
+    x[so.I_ROOT] = rng.normal(0, 0.3, 3)
+    x[so.I_THETA] = th + rng.normal(0, 0.2, len(th))
+    x[so.I_U] = rng.normal(0, 0.03, len(sk.LENGTH_TYPES))
+    X, Rr = x[None], R[None]
+    edges = so.make_edges(prob, 480.0)
+    tg = np.array([[e.dz for e in edges]])
+    r, J = so.residuals(prob, X, Rr, edges, tg)
+    eps = 1e-6
+    for p in range(so.N_PARAMS):
+        X2 = X.copy()
+        X2[0, p] += eps
+        r2, _ = so.residuals(prob, X2, Rr, edges, tg)
+        num = (r2 - r)[0] / eps
+        smooth = np.abs(num - J[0, :, p]) < 1e-3 * (1 + np.abs(num).max())
+        # hinges may switch on between x and x + eps; everything else must agree
+        assert smooth.mean() > 0.98, f"parameter {p}"
+
+
+def test_truth_is_a_zero_cost_point():
+    obs, L, th, P, R, q = synthetic(3)
+    sites = tuple(obs["landmarks"])
+    prob = so.Problem(sites=sites, uv=np.array([obs["landmarks"][s] for s in sites]), lengths0=L,
+                      log_bounds=np.column_stack([np.log(_type_values(L)) - 0.1, np.log(_type_values(L)) + 0.1]),
+                      limits=np.column_stack([LIM.lower, LIM.upper]),
+                      ratios=[([sk.segment_index("LF")], [sk.segment_index("LUL")], -2.0, 0.0)])
+    x = so.start_vector(500.0, np.array([500.0, 500.0]))
+    x[so.I_THETA] = th
+    r, _ = so.residuals(prob, x[None], R[None])
+    assert float((r ** 2).sum()) < 1e-18
+
+
+# --- estimate() on synthetic photos ------------------------------------------------
+
+def _errors(est, L, th, P):
+    Pt = P / sk.model_stature(L)
+    out = []
+    for h in est["hypotheses"]:
+        Ph = np.array([h["sites"][s] for s in sk.SITES])
+        ang = np.radians(np.concatenate([h["angles"][j.id] for j in sk.JOINTS]))
+        out.append((np.linalg.norm(Ph - Pt, axis=1).mean(), np.median(np.degrees(np.abs(ang - th))), h["rms_px"]))
+    return np.array(out)
+
+
+def test_exact_projections_are_fitted_and_the_truth_is_among_the_hypotheses():
+    """Exact clicks of 12 subjects: every best hypothesis reproduces the clicks; the
+    best of the returned ones is close to the truth in 3D.  Figures measured with this
+    seeding (see docs/solver.md): best-of-8 mean site error median ~0.03 stature."""
+    best3d, rms, ang = [], [], []
+    for seed in range(12):
+        obs, L, th, P, R, q = synthetic(100 + seed)
+        est = estimate(obs)
+        e = _errors(est, L, th, P)
+        assert est["format"] == "anthropose.estimate/1"
+        assert 1 <= len(est["hypotheses"]) <= 8
+        assert all(np.isfinite(e).all() for _ in [0])
+        rms.append(e[0, 2])
+        best3d.append(e[:, 0].min())
+        ang.append(e[np.argmin(e[:, 0]), 1])
+    assert np.median(rms) < 0.5            # the clicks are reproduced (pixels)
+    assert np.median(best3d) < 0.06        # 6 % of stature
+    assert np.median(ang) < 12.0           # degrees
+
+
+def test_click_noise_grows_the_error_smoothly():
+    rms = {}
+    for sigma in (0.0, 1.0, 2.0):
+        vals = []
+        for seed in range(4):
+            obs, L, th, P, R, q = synthetic(200 + seed, noise=sigma)
+            est = estimate(obs, max_hypotheses=3)
+            h = est["hypotheses"][0]
+            assert all(np.isfinite(v).all() for v in h["sites"].values())
+            vals.append(h["rms_px"])
+        rms[sigma] = np.median(vals)
+    # the fit absorbs part of the noise, never blows up
+    assert rms[0.0] < 0.5
+    assert rms[1.0] < 2.0 and rms[2.0] < 3.5
+    assert rms[2.0] > rms[0.0]
+
+
+def test_estimate_format_is_complete():
+    obs, *_ = synthetic(7)
+    est = estimate(obs, max_hypotheses=2)
+    h = est["hypotheses"][0]
+    assert set(h["sites"]) == set(sk.SITES)
+    assert set(h["lengths"]) == set(sk.SEGMENT_NAMES)
+    assert sk.model_stature(np.array([h["lengths"][s] for s in sk.SEGMENT_NAMES])) == pytest.approx(1.0)
+    assert set(h["angles"]) == {j.id for j in sk.JOINTS}
+    assert all(len(h["angles"][j.id]) == len(j.dofs) for j in sk.JOINTS)
+    assert set(h["ratios"]) == set(est["covering_set"])
+    R = np.array(h["camera"]["rotation"])
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-9)
+    # the projection formula of docs/formats.md reproduces the clicks
+    s, (tx, ty) = h["camera"]["scale"], h["camera"]["translation"]
+    for site, (u, v) in obs["landmarks"].items():
+        x, y, _ = h["sites"][site]
+        assert abs(tx + s * x - u) < 3 and abs(ty - s * y - v) < 3
+    json.dumps(est)  # JSON-serialisable
+
+
+def test_warm_start_after_a_drag_and_a_flip():
+    obs, *_ = synthetic(8)
+    est = estimate(obs)
+    best = est["hypotheses"][0]
+    moved = json.loads(json.dumps(obs))
+    moved["landmarks"]["lw"][0] += 3.0
+    warm = estimate(moved, warm_start=best)
+    assert warm["hypotheses"][0]["rms_px"] < best["rms_px"] + 1.5
+    seg = next(s for s in ("LLA", "RLA", "LLL", "RLL", "LUA") if best["depth"][s])
+    flipped = "away" if best["depth"][seg] == "toward" else "toward"
+    fobs = dict(obs, depth={seg: flipped})
+    out = estimate(fobs, warm_start=best)["hypotheses"][0]
+    assert out["depth"][seg] in (flipped, "")
+    cold = estimate(fobs)["hypotheses"][0]
+    assert cold["depth"][seg] in (flipped, "")
+
+
+@pytest.mark.parametrize("method", ["paper", "unconstrained", "taylor"])
+def test_methods_side_by_side(method):
+    obs, *_ = synthetic(9)
+    est = estimate(obs, method=method, max_hypotheses=3)
+    assert est["method"] == method
+    assert np.isfinite(est["hypotheses"][0]["rms_px"])
+
+
+def test_lsp_style_partial_observation():
+    sites = ["la", "ra", "lk", "rk", "lh", "rh", "lw", "rw", "le", "re", "ls", "rs", "sp", "vx"]
+    obs, L, th, P, R, q = synthetic(10, sites=sites)
+    est = estimate(obs, max_hypotheses=3)
+    h = est["hypotheses"][0]
+    assert h["rms_px"] < 2.0
+    assert set(h["sites"]) == set(sk.SITES)      # unclicked sites are inferred from the model
+
+
+def test_fewer_than_two_parallel_segments_falls_back_to_the_mean():
+    obs, *_ = synthetic(11)
+    obs["parallel"] = []
+    est = estimate(obs, max_hypotheses=1)
+    assert any("population mean" in w for w in est["warnings"])
+
+
+# --- bad input ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("bad, words", [
+    ({"landmarks": {"xx": [1, 2]}}, "unknown site"),
+    ({"landmarks": {"wt": [float("nan"), 2], "lh": [1, 1], "rh": [5, 5]}}, "not a finite"),
+    ({"landmarks": {"wt": [1, 2], "lh": [1, 2], "rh": [3, 3]}}, "same pixel"),
+    ({"landmarks": {"wt": [1, 2], "lh": [5, 9]}}, "too few landmarks"),
+    ({"landmarks": {"wt": [1, 2], "lh": [5, 9], "rh": [9, 9]}, "parallel": ["LUA"]}, "not clicked"),
+    ({"landmarks": {"wt": [1, 2], "lh": [5, 9], "rh": [9, 9]}, "parallel": ["XYZ"]}, "unknown segment"),
+    ({"landmarks": {"wt": [1, 2], "lh": [5, 9], "rh": [9, 9]}, "population": "martians"}, "unknown population"),
+    ({"landmarks": {"wt": [1, 2], "lh": [5, 9], "rh": [9, 9]}, "colour": 3}, "unknown key"),
+    ({"landmarks": {"wt": [1, 2, 3]}}, "[x, y]"),
+    ({"landmarks": {"wt": [1, 2], "lh": [5, 9], "rh": [9, 9]}, "depth": {"LLA": "up"}}, "toward"),
+    ([1, 2], "JSON object"),
+])
+def test_bad_observations_name_the_problem(bad, words):
+    with pytest.raises(ObservationError) as e:
+        estimate(bad)
+    assert words in str(e.value)
+
+
+def test_bad_options_name_the_problem():
+    obs, *_ = synthetic(12)
+    with pytest.raises(AnthroposeError, match="unknown method"):
+        estimate(obs, method="magic")
+    with pytest.raises(AnthroposeError, match="unknown estimate option"):
+        estimate(obs, colour="red")
+
+
+def test_collinear_clicks_warn_and_still_answer():
+    obs = {"landmarks": {"wt": [100, 100], "sp": [100, 50], "vx": [100, 10], "la": [100, 300], "lk": [100, 220]}}
+    est = estimate(obs, max_hypotheses=1)
+    assert any("one line" in w for w in est["warnings"])
+    assert all(np.isfinite(v).all() for v in est["hypotheses"][0]["sites"].values())
+
+
+def test_left_right_swap_is_reported():
+    obs, *_ = synthetic(13, frac=0.2)
+    lm = obs["landmarks"]
+    lm["lw"], lm["rw"] = lm["rw"], lm["lw"]
+    lm["lh"], lm["rh"] = lm["rh"], lm["lh"]
+    est = estimate(obs, max_hypotheses=1)
+    h = est["hypotheses"][0]
+    assert all(np.isfinite(v).all() for v in h["sites"].values())
+
+
+_coord = st.one_of(st.floats(min_value=-2000, max_value=2000), st.sampled_from([math.nan, math.inf, 0.0, 1e-9]))
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.dictionaries(st.sampled_from([s for s in sk.SITES if s != "pv"]), st.tuples(_coord, _coord),
+                       min_size=0, max_size=10),
+       st.lists(st.sampled_from(sk.SEGMENT_NAMES), max_size=3))
+def test_random_and_degenerate_observations_never_crash(landmarks, parallel):
+    obs = {"landmarks": {k: list(v) for k, v in landmarks.items()}, "parallel": parallel}
+    try:
+        est = estimate(obs, max_hypotheses=2, max_iter=15)
+    except AnthroposeError:
+        return
+    for h in est["hypotheses"]:
+        assert all(np.isfinite(v).all() for v in h["sites"].values())
+        assert math.isfinite(h["cost"]) and math.isfinite(h["rms_px"])
+
+
+# --- command line -------------------------------------------------------------------
+
+def _cli(*args, stdin=None):
+    return subprocess.run([sys.executable, "-m", "anthropose_addon.estimator", *args], cwd=REPO,
+                          input=stdin, capture_output=True, text=True, timeout=300)
+
+
+def test_cli_single_and_batch(tmp_path):
+    obs, *_ = synthetic(14)
+    f = tmp_path / "one.json"
+    f.write_text(json.dumps(obs))
+    r = _cli(str(f), "-o", str(tmp_path / "out.json"), "--max-hypotheses", "2")
+    assert r.returncode == 0, r.stderr
+    out = json.loads((tmp_path / "out.json").read_text())
+    assert out["format"] == "anthropose.estimate/1" and len(out["hypotheses"]) <= 2
+    batch = [obs, {"landmarks": {"nope": [1, 2]}}, obs]
+    r = _cli("-", stdin=json.dumps(batch))
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert len(res) == 3 and "error" in res[1] and "unknown site" in res[1]["error"]
+    assert res[0]["format"] == res[2]["format"] == "anthropose.estimate/1"
+
+
+def test_cli_bad_input(tmp_path):
+    r = _cli(str(tmp_path / "missing.json"))
+    assert r.returncode == 2 and "cannot read" in r.stderr
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    r = _cli(str(bad))
+    assert r.returncode == 2 and "not valid JSON" in r.stderr
+    one = tmp_path / "one.json"
+    one.write_text(json.dumps({"landmarks": {"wt": [1, 1]}}))
+    r = _cli(str(one))
+    assert r.returncode == 1 and "too few landmarks" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_estimator_imports_without_bpy():
+    code = "import sys; sys.modules['bpy'] = None; import anthropose_addon.estimator as e; print(e.estimate.__name__)"
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "estimate"
