@@ -1,0 +1,1 @@
+"""Anthropose benchmarks (``make bench`` = ``python -m benchmarks``); not tests: timings never fail CI."""
