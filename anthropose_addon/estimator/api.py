@@ -61,7 +61,8 @@ METHODS = ("paper", "unconstrained", "taylor")
 MIN_SITES = 3
 
 _DEFAULTS = dict(method="paper", max_hypotheses=8, length_sigmas=2.0, ratio_sigmas=2.0,
-                 max_candidates=12, max_iter=60, warm_start=None, limit_margin_deg=0.0)
+                 max_candidates=12, max_iter=60, warm_start=None, limit_margin_deg=0.0,
+                 proportion_prior=1.0)
 
 
 @lru_cache(maxsize=None)
@@ -71,7 +72,26 @@ def _statistics(population: str):
     cover = an.covering_set(family)
     stats = an.ratio_stats(family, cover.names)
     rel_sd = an.length_sigma(pop) / pop.mean
-    return pop, family, cover, stats, rel_sd
+    return pop, family, cover, stats, rel_sd, _proportion_prior(pop)
+
+
+def _proportion_prior(pop, ridge=1e-4):
+    """Mean and whitening matrix of log(L_type / stature) over the population.
+
+    Linearised from the population's mean and covariance of the lengths:
+    with S = model_stature(L), d log(L_t / S) = dL_t / L_t - dS / S.  The
+    proportions of 13 lengths have 12 degrees of freedom (they determine S),
+    so a small ridge keeps the inverse finite.
+    """
+    mu = np.asarray(pop.mean, dtype=float)
+    S = float(sk.model_stature(mu))
+    first = so.FIRST_OF_TYPE
+    A = -np.tile(so.STATURE_COEF / S, (len(first), 1))
+    A[np.arange(len(first)), first] += 1.0 / mu[first]
+    cov = A @ np.asarray(pop.cov, dtype=float) @ A.T
+    cov += ridge * np.trace(cov) / len(first) * np.eye(len(first))
+    W = np.linalg.cholesky(np.linalg.inv(cov)).T          # W^T W = cov^-1
+    return np.log(mu[first] / S), W
 
 
 def _type_values(per_segment):
@@ -100,7 +120,7 @@ def _check_options(opts):
 
 
 def _build_problem(obs: Observation, o, warnings):
-    pop, family, cover, stats, rel_sd = _statistics(obs.population)
+    pop, family, cover, stats, rel_sd, (prior_mu, prior_W) = _statistics(obs.population)
     method = o["method"]
     cadre = None
     if method == "paper":
@@ -132,7 +152,9 @@ def _build_problem(obs: Observation, o, warnings):
             ratios.append(([idx[s] for s in num], [idx[s] for s in den], math.log(r0) - band, math.log(r0) + band))
     prob = so.Problem(sites=obs.sites, uv=np.array([obs.landmarks[s] for s in obs.sites]), lengths0=L0,
                       log_bounds=log_bounds, limits=limits, ratios=ratios, forced=dict(obs.depth),
-                      parallel=tuple(obs.parallel))
+                      parallel=tuple(obs.parallel),
+                      proportion_mean=prior_mu, proportion_whiten=prior_W,
+                      proportion_weight=o["proportion_prior"] if method == "paper" else 0.0)
     return prob, cover, stats, cadre
 
 

@@ -90,6 +90,11 @@ BODIES: tuple[tuple[str, tuple[str, ...], int], ...] = (
     ("RUL", ("rh", "rk"), 5), ("RLL", ("rk", "ra"), 5), ("RF", ("ra", "rf"), 5),
 )
 N_CHAINS = 6
+# model_stature() as a linear form of the 22 lengths, and the first segment of every length type
+STATURE_COEF = np.array([sk.model_stature(np.eye(len(sk.SEGMENTS))[i]) for i in range(len(sk.SEGMENTS))])
+FIRST_OF_TYPE = np.array([sk.segment_index(segs[0]) for _, segs in sk.LENGTH_TYPES])
+#: Weight of the Step-3 plausibility score when ranking refined hypotheses.
+RANK_SCORE_WEIGHT = 0.25
 MINOR_BODIES = ("LHD", "RHD", "HD")
 CHAIN_JOINTS = (("wt", "lc", "rc"), ("sp", "at"), ("ls", "le", "lw"), ("rs", "re", "rw"),
                 ("lh", "lk", "la"), ("rh", "rk", "ra"))
@@ -166,7 +171,12 @@ class Problem:
     depth_weight: float = 1.0
     forced_weight: float = 30.0
     limit_weight: float = 200.0
-    length_prior: float = 5.0
+    length_prior: float = 0.0
+    #: Population prior on proportions: mean (13,) and whitening matrix (13, 13) of
+    #: log(L_type / stature); weight in pixels per standard deviation (0: off).
+    proportion_mean: np.ndarray = None
+    proportion_whiten: np.ndarray = None
+    proportion_weight: float = 0.0
     length_weight: float = 200.0
 
     def __post_init__(self):
@@ -325,6 +335,19 @@ def residuals(prob: Problem, X, R_ref, edges=(), targets=None, with_image=True, 
         J[:, :, I_LOGS] = r
         J[:, :, 3:] = (active * w * s[:, None] * sg)[:, :, None] * np.moveaxis(G[:, :, jj, 2] - G[:, :, ii, 2], 1, 2)
         rs.append(r)
+        js.append(J)
+    if prob.proportion_weight > 0 and prob.proportion_whiten is not None:
+        # Mahalanobis prior of the population on log(L_type / stature)
+        c = STATURE_COEF[None, :] * L                                   # (B, 22)
+        S_ = c.sum(axis=1)
+        Lt = L[:, FIRST_OF_TYPE]
+        rel = np.log(Lt) - np.log(S_)[:, None]
+        W = prob.proportion_whiten
+        w = prob.proportion_weight
+        rs.append(w * (rel - prob.proportion_mean[None]) @ W.T)
+        drel = np.eye(N_TYPES)[None] - ((c @ KIN.type_matrix.T) / S_[:, None])[:, None, :]   # (B, 13, 13)
+        J = np.zeros((B, N_TYPES, N_PARAMS))
+        J[:, :, I_U] = w * np.einsum("ij,bjk->bik", W, drel)
         js.append(J)
     # weak pull of the lengths toward their initial estimate (zero when it is right)
     rs.append(prob.length_prior * X[:, I_U])
@@ -722,6 +745,11 @@ class Hypothesis:
     frames: np.ndarray = None    # (22, 3, 3)
     root: np.ndarray = None      # (3, 3)
     rms_px: float = 0.0
+    plausibility: float = 0.0    # Step-3 score of its depth choices (lower: more plausible)
+
+    @property
+    def rank_key(self):
+        return self.cost + RANK_SCORE_WEIGHT * self.plausibility
 
     @property
     def scale(self):
@@ -759,7 +787,7 @@ def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter
     return levenberg_marquardt(fun, X, free, max_iter=max_iter)
 
 
-def describe(prob: Problem, X, R_ref, cost):
+def describe(prob: Problem, X, R_ref, cost, score=None):
     """Turn refined parameter vectors into :class:`Hypothesis` objects."""
     L, P, R, R0, _ = _pose(prob, X, R_ref)
     s = np.exp(X[:, I_LOGS])
@@ -768,7 +796,7 @@ def describe(prob: Problem, X, R_ref, cost):
         pred = np.column_stack([X[b, I_TX] + s[b] * P[b, prob.obs, 0], X[b, I_TY] - s[b] * P[b, prob.obs, 1]])
         rms = float(np.sqrt(np.mean(np.sum((pred - prob.uv) ** 2, axis=1))))
         out.append(Hypothesis(X[b].copy(), R_ref[b].copy(), float(cost[b]), L[b].copy(), P[b].copy(),
-                              R[b].copy(), R0[b].copy(), rms))
+                              R[b].copy(), R0[b].copy(), rms, 0.0 if score is None else float(score[b])))
     return out
 
 
@@ -783,8 +811,13 @@ def depth_signature(h: Hypothesis, min_sin=0.1):
 
 
 def distinct(hyps, max_hypotheses, rel_cost=1e-6):
-    """Best first, dropping near-duplicates (same pose within 1 % of stature)."""
-    hyps = sorted(hyps, key=lambda h: h.cost)
+    """Best first, dropping near-duplicates (same pose within 1 % of stature).
+
+    Exact or nearly exact clicks let many depth choices fit equally well
+    after Step 4, so the order also weighs how well each hypothesis' depth
+    choices fitted the joint limits and the known lengths in Step 3.
+    """
+    hyps = sorted(hyps, key=lambda h: h.rank_key)
     kept = []
     for h in hyps:
         dup = False
@@ -811,7 +844,7 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
         X = cand.X
         r, _ = residuals(prob, X, cand.R_ref)
         cost = np.einsum("bm,bm->b", r, r)
-    return distinct(describe(prob, X, cand.R_ref, cost), max_hypotheses)
+    return distinct(describe(prob, X, cand.R_ref, cost, cand.score), max_hypotheses)
 
 
 def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_chain_edges=None):
