@@ -62,7 +62,7 @@ MIN_SITES = 3
 
 _DEFAULTS = dict(method="paper", max_hypotheses=8, length_sigmas=2.0, ratio_sigmas=2.0,
                  max_candidates=12, max_iter=60, warm_start=None, limit_margin_deg=0.0,
-                 proportion_prior=1.0)
+                 proportion_prior=0.5)
 
 
 @lru_cache(maxsize=None)
