@@ -21,6 +21,7 @@ from anthropose_addon.estimator import skeleton as sk
 __all__ = [
     "TABLE3_SEGMENTS", "ratio_value", "table3_ratio_names", "ratio_pe", "angle_pe", "joint_angle_pe",
     "angle_abs_error_deg", "procrustes_align", "pa_mpjpe", "reprojection_rms", "summarize", "MPJPE_SITES",
+    "ratio_values", "RatioReference", "population_ratio_reference",
 ]
 
 #: Table 3: the eight segments (l1 = UT+LT) the covering set is chosen from.
@@ -45,6 +46,66 @@ def ratio_value(name: str, lengths) -> float:
         lengths = dict(zip(sk.SEGMENT_NAMES, np.asarray(lengths, float)))
     num, den = name.split("/", 1)
     return _term(num, lengths) / _term(den, lengths)
+
+
+def ratio_values(name: str, lengths) -> np.ndarray:
+    """Vectorised :func:`ratio_value` over the rows of an (n, 22) array of lengths."""
+    L = np.atleast_2d(np.asarray(lengths, float))
+    col = {s: L[:, k] for k, s in enumerate(sk.SEGMENT_NAMES)}
+    num, den = name.split("/", 1)
+    term = lambda e: sum(col[t.strip()] for t in e.strip().strip("()").split("+"))
+    return term(num) / term(den)
+
+
+class RatioReference:
+    """The population's distribution of a set of length ratios, for a plausibility test without 3D truth.
+
+    Built by drawing ``n`` subjects from the population Gaussian N(mean, cov) of the 22 lengths (draws with a
+    non-positive length are dropped), computing their ratios, and taking the sample mean and covariance.  A ratio
+    vector is *plausible* when its squared Mahalanobis distance to that distribution is at most
+    ``chi2.ppf(quantile, k)``.  The ratios are not exactly Gaussian, so the threshold's real coverage is measured
+    on an independent set of draws and reported as :attr:`coverage` (the share of genuine population members it
+    calls plausible).
+
+    Not the cadre family: its 143 models lie on a radius-3.75 hyperellipsoid of 7 principal components, so their
+    ratio covariance is ~2x the population's along 3 directions and ~0.01-0.7x along the others; against it only
+    ~27 % of population draws fall within the 0.99 quantile.
+    """
+
+    def __init__(self, names, population, quantile: float = 0.99, n: int = 20000, seed: int = 20011):
+        from scipy.stats import chi2
+        self.names = tuple(names)
+        self.quantile = float(quantile)
+        rng = np.random.default_rng(seed)
+        X = rng.multivariate_normal(np.asarray(population.mean, float), np.asarray(population.cov, float), 2 * n)
+        X = X[(X > 0).all(axis=1)]
+        R = np.column_stack([ratio_values(nm, X) for nm in self.names])
+        fit, check = R[: len(R) // 2], R[len(R) // 2:]
+        self.mean = fit.mean(axis=0)
+        self.cov = np.cov(fit.T)
+        self._icov = np.linalg.pinv(self.cov, hermitian=True)
+        self.threshold_d2 = float(chi2.ppf(self.quantile, len(self.names)))
+        self.coverage = float(np.mean(self.distance2(check) <= self.threshold_d2))
+        self.n_draws = int(len(R))
+
+    def distance2(self, ratios) -> np.ndarray:
+        D = np.atleast_2d(np.asarray(ratios, float)) - self.mean
+        return np.einsum("ij,jk,ik->i", D, self._icov, D)
+
+    def distance(self, ratios) -> float:
+        return float(np.sqrt(max(0.0, self.distance2(ratios)[0])))
+
+    def plausible(self, ratios) -> bool:
+        return bool(self.distance2(ratios)[0] <= self.threshold_d2)
+
+    def describe(self) -> dict:
+        return {"names": list(self.names), "quantile": self.quantile, "threshold_d2": self.threshold_d2,
+                "coverage": self.coverage, "n_draws": self.n_draws,
+                "mean": self.mean.tolist(), "sd": np.sqrt(np.diag(self.cov)).tolist()}
+
+
+def population_ratio_reference(names, population, quantile: float = 0.99) -> RatioReference:
+    return RatioReference(names, population, quantile)
 
 
 def table3_ratio_names(mean_lengths) -> list[str]:

@@ -102,7 +102,6 @@ def _observation(cfg, p) -> dict:
 
 
 def score_real(est: dict, p: dict, ctx, keep_sites=False) -> dict:
-    from scipy.stats import chi2
     from .samplers import angles_from_dict, project
     h = est["hypotheses"][0]
     lm = p["landmarks"]
@@ -110,14 +109,16 @@ def score_real(est: dict, p: dict, ctx, keep_sites=False) -> dict:
     rms = M.reprojection_rms(uv, np.array(list(lm.values())))
     idx = [ctx.ratios28.index(n) for n in ctx.cover]
     r = np.array([M.ratio_value(n, h["lengths"]) for n in ctx.cover])
+    ref = ctx.ratio_reference(ctx.cfg["real2d"]["plausible_quantile"])
+    d_pop = ref.distance(r)
+    # for comparison only: the distance to the cadre family's ratio spread (not a population distribution)
     mu, C = ctx.ratio_mean[idx], ctx.ratio_cov[np.ix_(idx, idx)]
-    d = M_dist = float(math.sqrt(max(0.0, (r - mu) @ np.linalg.pinv(C) @ (r - mu))))
-    q = ctx.cfg["real2d"]["plausible_quantile"]
+    d_cadre = float(math.sqrt(max(0.0, (r - mu) @ np.linalg.pinv(C) @ (r - mu))))
     a = angles_from_dict(h["angles"])
     tol = math.radians(0.5)
     inside = (a >= ctx.limits.lower - tol) & (a <= ctx.limits.upper + tol)
-    out = {"rms_px": rms, "rms_px_reported": h.get("rms_px"), "mahalanobis": M_dist,
-           "plausible": bool(d * d <= chi2.ppf(q, len(idx))), "limits_share": float(inside.mean()),
+    out = {"rms_px": rms, "rms_px_reported": h.get("rms_px"), "mahalanobis": d_pop, "mahalanobis_cadre": d_cadre,
+           "plausible": bool(d_pop * d_pop <= ref.threshold_d2), "limits_share": float(inside.mean()),
            "limits_all": bool(inside.all()), "violations": [sk.DOF_IDS[k] for k in np.flatnonzero(~inside)],
            "ratios": dict(zip(ctx.cover, r.tolist())), "n_hypotheses": len(est["hypotheses"])}
     if keep_sites:
@@ -153,6 +154,7 @@ def summarize(rows, methods) -> dict:
             out[ds][m] = {"people": len(rs), "answered": len(ok), "answered_share": len(ok) / len(rs) if rs else None,
                           "failures": reasons, "rms_px": M.summarize([x["rms_px"] for x in t]),
                           "mahalanobis": M.summarize([x["mahalanobis"] for x in t]),
+                          "mahalanobis_cadre": M.summarize([x.get("mahalanobis_cadre") for x in t]),
                           "plausible_share": float(np.mean([x["plausible"] for x in t])) if t else None,
                           "limits_respected_share": float(np.mean([x["limits_all"] for x in t])) if t else None,
                           "dof_within_limits_share": float(np.mean([x["limits_share"] for x in t])) if t else None,
@@ -166,13 +168,17 @@ def write_report(cfg, rows, out, elapsed_s) -> dict:
     from .report import _fmt, _html_table, _md_table, _mp, package_version
     methods = cfg["estimator"]["methods"]
     summ = summarize(rows, methods)
+    from .trial import Context
+    ref = Context(cfg).ratio_reference(cfg["real2d"]["plausible_quantile"])
     res = {"format": "anthropose.evaluation/1", "config": cfg, "package_version": package_version(),
-           "elapsed_s": elapsed_s, "summary": summ["all"], "summary_by_dataset": summ, "trials": rows}
+           "elapsed_s": elapsed_s, "summary": summ["all"], "summary_by_dataset": summ,
+           "plausibility_reference": ref.describe(), "trials": rows}
     (out / "results.json").write_text(json.dumps(res, indent=1))
-    hdr = ["dataset", "method", "answered", "rms px med / p90", "Mahalanobis med / p90", "plausible",
+    hdr = ["dataset", "method", "answered", "rms px med / p90", "Mahalanobis (population) med / p90",
+           "plausible", "(cadre-spread Mahalanobis med / p90)",
            "all limits respected", "DOFs within limits", "solve ms med / p90"]
     trs = [[ds, m, f"{s['answered']}/{s['people']}", _mp(s["rms_px"]), _mp(s["mahalanobis"]),
-            _fmt(s["plausible_share"]), _fmt(s["limits_respected_share"]), _fmt(s["dof_within_limits_share"], 3),
+            _fmt(s["plausible_share"]), _mp(s["mahalanobis_cadre"]), _fmt(s["limits_respected_share"]), _fmt(s["dof_within_limits_share"], 3),
             _mp(s["solve_ms"])] for ds, d in summ.items() for m, s in d.items()]
     # the skier
     images = []
@@ -198,9 +204,15 @@ def write_report(cfg, rows, out, elapsed_s) -> dict:
                               title=f"COCO {r['id']} - {m}" + ("" if x.get("ok") else f" - FAILED: {x['error'][:60]}"),
                               width=p["image"][0], height=p["image"][1])
             images.append((m, f"images/{f.name}"))
-    note = ("No 3D truth: plausible = squared Mahalanobis distance of the estimated covering-set ratios (to the "
-            "cadre family's ratio distribution) within the chi-square quantile "
-            f"{cfg['real2d']['plausible_quantile']}; limits respected = every DOF within the joint limits +0.5 deg. "
+    q = cfg["real2d"]["plausible_quantile"]
+    note = ("No 3D truth. Plausible = squared Mahalanobis distance of the top hypothesis's 7 covering-set ratios "
+            f"({', '.join(ref.names)}) to the {cfg['population']} population's ratio distribution (mean and "
+            f"covariance of the ratios of {ref.n_draws // 2} draws from the population Gaussian of the 22 lengths) "
+            f"at most chi2_7.ppf({q}) = {ref.threshold_d2:.2f}; on independent draws this threshold admits "
+            f"{100 * ref.coverage:.1f} % of genuine population members (the ratios are not exactly Gaussian).  The "
+            "cadre-spread distance (to the 143 cadre models' ratio covariance, which is not a population "
+            "distribution: the models lie on a radius-3.75 shell of 7 components) is shown for comparison only.  "
+            "Limits respected = every DOF within the joint limits +0.5 deg.  "
             "Derived sites: wt on the pelvis-sp line at the population LT/(LT+UT) fraction; COCO sp = shoulder "
             "midpoint; LSP neck = sp, head top = vx.  Parallel marks: limbs whose projected length is within "
             f"cos({cfg['real2d']['threshold_deg']} deg) of the best-looking limb's scale.")

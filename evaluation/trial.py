@@ -37,6 +37,13 @@ class Context:
         self.ratio_cov = np.cov(table.values.T, bias=True)
         self.limits = limits.joint_limits()
         self._mocap = None
+        self._ratio_ref = None
+
+    def ratio_reference(self, quantile: float = 0.99):
+        """Population distribution of the covering-set ratios (:class:`metrics.RatioReference`), built once."""
+        if self._ratio_ref is None or self._ratio_ref.quantile != quantile:
+            self._ratio_ref = M.RatioReference(self.cover, self.population, quantile)
+        return self._ratio_ref
 
     @property
     def mocap(self):

@@ -233,3 +233,17 @@ def test_failed_estimate_is_recorded_not_dropped(tmp_path, monkeypatch):
     s = summarize_rows(rows, ["paper"])["paper"]
     assert s["failed"] == 2 and s["answered"] == 0
     assert "RuntimeError: solver exploded" in s["failures"]
+
+
+def test_plausibility_reference_is_the_population_not_the_cadre():
+    """real2d's plausibility test: population draws pass at about the stated coverage; the cadre spread would not."""
+    pop = anthropometry.load_population("ansur2")
+    fam = anthropometry.cadre_family(pop)
+    cover = anthropometry.covering_set(fam).names
+    ref = M.RatioReference(cover, pop, 0.99, n=4000)
+    assert 0.93 <= ref.coverage <= 1.0
+    assert ref.plausible([M.ratio_value(n, pop.mean) for n in cover])
+    L = np.array([M.ratio_values(n, fam.lengths) for n in cover]).T
+    assert np.allclose(L[5], [M.ratio_value(n, fam.lengths[5]) for n in cover])
+    # every cadre model lies inside the population's 95 % hyperellipsoid (7 components): all plausible at 0.99
+    assert all(ref.plausible(r) for r in L)
