@@ -40,12 +40,23 @@ def main(argv=None) -> int:
         return 0
     from .runner import run
     res = run(cfg, out=a.out, workers=a.workers)
+    if cfg["mode"] == "real2d":
+        for ds, d in res["summary_by_dataset"].items():
+            for m, s in d.items():
+                print(f"{ds:5s} {m:14s} answered {s['answered']}/{s['people']}  rms {_f(s['rms_px'])} px  "
+                      f"Mahalanobis {_f(s['mahalanobis'])}  plausible {_p(s['plausible_share'])}  "
+                      f"limits respected {_p(s['limits_respected_share'])}  solve {_f(s['solve_ms'])} ms")
+        return 0
     for m, s in res["summary"].items():
         print(f"{m:14s} answered {s['answered']}/{s['trials']}  "
               f"ratio PE {_f(s['ratio_pe'])}  angle err {_f(s['angle_error_deg'])} deg  "
               f"PA-MPJPE {_f(s['pa_mpjpe_pct'])} % ({_f(s['pa_mpjpe_mm'])} mm)  rms {_f(s['rms_px'])} px  "
               f"solve {_f(s['solve_ms'])} ms")
     return 0
+
+
+def _p(x):
+    return "n/a" if x is None else f"{100 * x:.0f}%"
 
 
 def _f(d):

@@ -35,7 +35,8 @@ def draw_sticks_2d(ax, uv: dict, color="#f97316", lw=2.0, alpha=1.0, label=None)
 
 
 def novel_view(sites: dict, yaw_deg=90.0, pitch_deg=10.0) -> dict:
-    """Rotate camera-frame sites about the vertical by ``yaw`` then tilt; returns site -> (x, -y) for plotting."""
+    """Rotate camera-frame sites (y up) about the vertical by ``yaw`` then tilt; returns site -> (x, y) for a
+    y-up plot (matplotlib's default axes), head at the top."""
     y, p = np.radians(yaw_deg), np.radians(pitch_deg)
     Ry = np.array([[np.cos(y), 0, np.sin(y)], [0, 1, 0], [-np.sin(y), 0, np.cos(y)]])
     Rx = np.array([[1, 0, 0], [0, np.cos(p), -np.sin(p)], [0, np.sin(p), np.cos(p)]])
@@ -43,7 +44,7 @@ def novel_view(sites: dict, yaw_deg=90.0, pitch_deg=10.0) -> dict:
     out = {}
     for n, v in sites.items():
         q = R @ np.asarray(v, float)
-        out[n] = (q[0], -q[1])
+        out[n] = (q[0], q[1])
     return out
 
 
@@ -54,11 +55,12 @@ def _scatter_landmarks(ax, landmarks, parallel, size=22):
 
 
 def draw_trial_figure(path, image, landmarks, parallel, est_uv=None, truth_sites=None, est_sites=None,
-                      title="", image_scale=1.0, width=None, height=None):
+                      title="", image_scale=1.0, width=None, height=None, crop=None, dpi=80):
     """Three panels: (a) input with clicked landmarks, (b) reconstruction overlaid, (c) novel view, truth vs estimate.
 
     ``image``: an (h, w[, c]) array (the render or a photo) or None; landmark and ``est_uv`` coordinates are in the
-    observation's pixels and are scaled by ``image_scale`` onto the image.
+    observation's pixels and are scaled by ``image_scale`` onto the image.  ``crop``: (x0, x1, y0, y1) in image
+    pixels to zoom panels (a) and (b) on the person.
     """
     import matplotlib
     matplotlib.use("Agg")
@@ -76,6 +78,9 @@ def draw_trial_figure(path, image, landmarks, parallel, est_uv=None, truth_sites
             ax.set_xlim(0, (width or 640) * sc)
             ax.set_ylim((height or 480) * sc, 0)
             ax.set_aspect("equal")
+        if crop is not None:
+            ax.set_xlim(crop[0] * sc, crop[1] * sc)
+            ax.set_ylim(crop[3] * sc, crop[2] * sc)
         ax.set_xticks([]), ax.set_yticks([])
     _scatter_landmarks(axes[0], lm, parallel)
     axes[0].set_title("(a) input and clicked landmarks", fontsize=9)
@@ -99,5 +104,5 @@ def draw_trial_figure(path, image, landmarks, parallel, est_uv=None, truth_sites
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)

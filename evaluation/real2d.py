@@ -200,7 +200,13 @@ def write_report(cfg, rows, out, elapsed_s) -> dict:
                 est_sites = x["top1"]["sites"]
                 est_uv = {n: tuple(project(np.asarray(v), cam["scale"], *cam["translation"])) for n, v in est_sites.items()}
             f = out / "images" / f"coco_{photo_id}_{r['id'].split('/')[1]}_{m}.png"
-            draw_trial_figure(f, img, p["landmarks"], p["parallel"], est_uv=est_uv, est_sites=est_sites,
+            pts = np.array(list(p["landmarks"].values()) + (list(est_uv.values()) if est_uv else []), float)
+            lo, hi = pts.min(0), pts.max(0)
+            pad = 0.25 * max(hi - lo)
+            crop = (max(0.0, lo[0] - pad), min(p["image"][0], hi[0] + pad),
+                    max(0.0, lo[1] - pad), min(p["image"][1], hi[1] + pad))
+            draw_trial_figure(f, img, p["landmarks"], p["parallel"], est_uv=est_uv, est_sites=est_sites, crop=crop,
+                              dpi=110,
                               title=f"COCO {r['id']} - {m}" + ("" if x.get("ok") else f" - FAILED: {x['error'][:60]}"),
                               width=p["image"][0], height=p["image"][1])
             images.append((m, f"images/{f.name}"))
