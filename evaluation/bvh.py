@@ -217,10 +217,13 @@ def _kabsch(A, B):
     return U @ np.diag([1, 1, d]) @ Vt
 
 
-def retarget(segs: list[str], dirs: np.ndarray, lengths_st, limits, forward, reg: float = 0.05):
+def retarget(segs: list[str], dirs: np.ndarray, lengths_st, limits, forward, reg: float = 0.05,
+             restarts: int = 4, tol_deg: float = 5.0):
     """Fit (41,) angles and a root rotation so our segments point along ``dirs`` (n_mapped, 3) in BVH axes.
 
     Returns ``(angles, root, rms_deg)``; ``rms_deg`` is the RMS angle between fitted and target bone directions.
+    Starts from the rest pose, then (while the residual is worse than ~``tol_deg`` per bone) from up to
+    ``restarts`` deterministic poses in the middle half of the limit box; the best fit wins.
     """
     from scipy.optimize import least_squares
 
@@ -240,11 +243,23 @@ def retarget(segs: list[str], dirs: np.ndarray, lengths_st, limits, forward, reg
     def res(x):
         return np.concatenate([(model_dirs(x) - dirs).ravel(), reg * x[3:]])
 
-    x0 = np.concatenate([_matrix_to_rotvec(R0), np.clip(np.zeros_like(lo), lo, hi)])
     span = hi - lo
-    x0[3:] = np.clip(x0[3:], lo + 1e-6 * span, hi - 1e-6 * span)
-    r = least_squares(res, x0, bounds=(np.r_[-np.inf * np.ones(3), lo], np.r_[np.inf * np.ones(3), hi]),
-                      max_nfev=200, xtol=1e-6, ftol=1e-6)
+    bounds = (np.r_[-np.inf * np.ones(3), lo], np.r_[np.inf * np.ones(3), hi])
+
+    def solve(a0):
+        x0 = np.concatenate([_matrix_to_rotvec(R0), np.clip(a0, lo + 1e-6 * span, hi - 1e-6 * span)])
+        return least_squares(res, x0, bounds=bounds, max_nfev=200, xtol=1e-6, ftol=1e-6)
+
+    # from the rest pose; when that ends in a poor local minimum (a limb pinned at a bound, e.g. an arm reaching
+    # across the chest), restart from a few deterministic poses spread over the limit box and keep the best
+    r = solve(np.zeros_like(lo))
+    starts = np.random.default_rng(0).random((restarts, len(lo)))
+    for u in starts:
+        if 2 * r.cost <= (math.radians(tol_deg) ** 2) * len(segs):
+            break
+        r2 = solve(lo + 0.25 * span + 0.5 * span * u)
+        if r2.cost < r.cost:
+            r = r2
     D = model_dirs(r.x)
     ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", D, dirs), -1, 1)))
     return r.x[3:], _rotvec_to_matrix(r.x[:3]), float(np.sqrt(np.mean(ang ** 2)))
