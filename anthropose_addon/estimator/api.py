@@ -61,8 +61,8 @@ METHODS = ("paper", "unconstrained", "taylor")
 MIN_SITES = 3
 
 _DEFAULTS = dict(method="paper", max_hypotheses=8, length_sigmas=2.0, ratio_sigmas=2.0,
-                 max_candidates=12, max_iter=60, warm_start=None, limit_margin_deg=0.0,
-                 proportion_prior=0.5)
+                 max_candidates=12, max_iter=40, warm_start=None, limit_margin_deg=0.0,
+                 proportion_prior=1.0)
 
 
 @lru_cache(maxsize=None)
@@ -75,23 +75,28 @@ def _statistics(population: str):
     return pop, family, cover, stats, rel_sd, _proportion_prior(pop)
 
 
-def _proportion_prior(pop, ridge=1e-4):
+def _proportion_prior(pop, n_samples=20000, seed=0):
     """Mean and whitening matrix of log(L_type / stature) over the population.
 
-    Linearised from the population's mean and covariance of the lengths:
-    with S = model_stature(L), d log(L_t / S) = dL_t / L_t - dS / S.  The
-    proportions of 13 lengths have 12 degrees of freedom (they determine S),
-    so a small ridge keeps the inverse finite.
+    The proportions are a nonlinear function of the lengths, so their
+    statistics are taken from a (seeded) sample of the population's
+    Gaussian.  13 proportions of one stature have 12 degrees of freedom;
+    the whitening keeps the 12 non-degenerate principal directions, so the
+    squared prior distance of a person is chi-square with 12 dof.
     """
-    mu = np.asarray(pop.mean, dtype=float)
-    S = float(sk.model_stature(mu))
+    rng = np.random.default_rng(seed)
+    L = rng.multivariate_normal(np.asarray(pop.mean, float), np.asarray(pop.cov, float), n_samples)
+    L = L[(L > 0).all(axis=1)]
     first = so.FIRST_OF_TYPE
-    A = -np.tile(so.STATURE_COEF / S, (len(first), 1))
-    A[np.arange(len(first)), first] += 1.0 / mu[first]
-    cov = A @ np.asarray(pop.cov, dtype=float) @ A.T
-    cov += ridge * np.trace(cov) / len(first) * np.eye(len(first))
-    W = np.linalg.cholesky(np.linalg.inv(cov)).T          # W^T W = cov^-1
-    return np.log(mu[first] / S), W
+    rel = np.log(L[:, first]) - np.log(sk.model_stature(L))[:, None]
+    mu = rel.mean(axis=0)
+    lam, V = np.linalg.eigh(np.cov(rel, rowvar=False))
+    keep = lam > 1e-6 * lam.max()
+    W = (V[:, keep] / np.sqrt(lam[keep])).T               # (12, 13): W^T W = pinv(cov)
+    return mu, W
+
+
+_TYPE_OF = {seg: t for t, (_, segs) in enumerate(sk.LENGTH_TYPES) for seg in segs}
 
 
 def _type_values(per_segment):
@@ -123,20 +128,30 @@ def _build_problem(obs: Observation, o, warnings):
     pop, family, cover, stats, rel_sd, (prior_mu, prior_W) = _statistics(obs.population)
     method = o["method"]
     cadre = None
+    observed = np.zeros(len(sk.LENGTH_TYPES), dtype=bool)   # length types Step 2 measured
     if method == "paper":
         projected = {seg: projected_length(obs.landmarks, seg) for seg in obs.parallel}
         init = an.initial_lengths(projected, family)
         warnings.extend(init.warnings)
-        L_mm = np.asarray(init.lengths, dtype=float)
         cadre = {"index": int(init.model_index), "kind": init.model_kind,
                  "distance": None if not math.isfinite(init.distance) else float(init.distance),
                  "ratios_used": list(init.ratio_names)}
+        if not init.fallback:
+            for name in init.used:
+                for seg in name.split("+"):
+                    observed[_TYPE_OF[seg]] = True
+        # q* is one of 143 extreme-but-plausible bodies; in the directions the marked segments did
+        # not measure, its lengths are arbitrary extremes.  Keep q*'s lengths where Step 2 measured
+        # them and the population mean elsewhere.
+        seg_obs = observed[so.KIN.type_of_segment]
+        L_mm = np.where(seg_obs, np.asarray(init.lengths, dtype=float), np.asarray(pop.mean, dtype=float))
     else:
         L_mm = np.asarray(pop.mean, dtype=float)
     L0 = L_mm / sk.model_stature(L_mm)
     base = np.log(_type_values(L0))
     if method == "paper":
-        half = o["length_sigmas"] * _type_values(rel_sd)
+        # the paper's l_j - sigma_j <= l_j <= l_j + sigma_j, widened to length_sigmas; 3 sigma where unmeasured
+        half = np.where(observed, o["length_sigmas"], 3.0) * _type_values(rel_sd)
     else:
         half = np.full(len(base), 0.5)
     log_bounds = np.column_stack([base - half, base + half])
@@ -145,11 +160,12 @@ def _build_problem(obs: Observation, o, warnings):
     limits = np.column_stack([lim.lower - margin, lim.upper + margin])
     ratios = []
     if method == "paper":
-        idx = {s: i for i, s in enumerate(sk.SEGMENT_NAMES)}
+        idx = {s_: i for i, s_ in enumerate(sk.SEGMENT_NAMES)}
         for name, num, den, mu, sd in zip(stats.names, stats.numerators, stats.denominators, stats.mean, stats.sd):
             r0 = _ratio_value(L0, num, den)
-            band = o["ratio_sigmas"] * sd / mu
-            ratios.append(([idx[s] for s in num], [idx[s] for s in den], math.log(r0) - band, math.log(r0) + band))
+            measured = all(observed[_TYPE_OF[x]] for x in num + den)
+            band = (o["ratio_sigmas"] if measured else 3.0) * sd / mu
+            ratios.append(([idx[x] for x in num], [idx[x] for x in den], math.log(r0) - band, math.log(r0) + band))
     prob = so.Problem(sites=obs.sites, uv=np.array([obs.landmarks[s] for s in obs.sites]), lengths0=L0,
                       log_bounds=log_bounds, limits=limits, ratios=ratios, forced=dict(obs.depth),
                       parallel=tuple(obs.parallel),

@@ -102,6 +102,8 @@ CHAIN_JOINTS = (("wt", "lc", "rc"), ("sp", "at"), ("ls", "le", "lw"), ("rs", "re
 SITE_CHAIN = {"wt": 0, "lh": 0, "rh": 0, "sp": 0, "at": 1, "vx": 1, "ly": 1, "ry": 1,
               "ls": 0, "le": 2, "lw": 2, "lhd": 2, "rs": 0, "re": 3, "rw": 3, "rhd": 3,
               "lk": 4, "la": 4, "lf": 4, "rk": 5, "ra": 5, "rf": 5}
+# Length types of the torso (UT, LT, clavicle, hip) that phase A may adjust.
+TORSO_TYPES = np.array([t in ("UT", "LT", "C", "HP") for t, _ in sk.LENGTH_TYPES])
 # Sites of the torso treated as one rigid body when seeding the global rotation.
 TORSO_SEED_SITES = ("wt", "lh", "rh", "sp", "ls", "rs")
 
@@ -346,7 +348,7 @@ def residuals(prob: Problem, X, R_ref, edges=(), targets=None, with_image=True, 
         w = prob.proportion_weight
         rs.append(w * (rel - prob.proportion_mean[None]) @ W.T)
         drel = np.eye(N_TYPES)[None] - ((c @ KIN.type_matrix.T) / S_[:, None])[:, None, :]   # (B, 13, 13)
-        J = np.zeros((B, N_TYPES, N_PARAMS))
+        J = np.zeros((B, W.shape[0], N_PARAMS))
         J[:, :, I_U] = w * np.einsum("ij,bjk->bik", W, drel)
         js.append(J)
     # weak pull of the lengths toward their initial estimate (zero when it is right)
@@ -357,7 +359,7 @@ def residuals(prob: Problem, X, R_ref, edges=(), targets=None, with_image=True, 
     return np.concatenate(rs, axis=1), np.concatenate(js, axis=1)
 
 
-def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-10, max_rot_step=0.5):
+def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-4, max_rot_step=0.5):
     """Levenberg-Marquardt on a batch of independent least-squares problems.
 
     Inequality constraints (joint limits, length bounds, ratio bands) enter
@@ -422,7 +424,9 @@ def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-10, max_rot_step=0.5):
         lam[acc] = np.maximum(lam[acc] * 0.3, 1e-9)
         lam[idx[~ok]] *= 8.0
         done = np.zeros(B, dtype=bool)
-        done[acc] = (gain <= tol * (1.0 + cost[acc])) | (cost[acc] < 1e-14)
+        small_step = np.abs(step[ok]).max(axis=1) < 1e-7
+        # Costs are squared pixels: a gain below a thousandth of a pixel squared changes nothing visible.
+        done[acc] = (gain <= tol * cost[acc] + 1e-3) | small_step
         done[idx[~ok]] = lam[idx[~ok]] > 1e10
         active &= ~done
     return X, cost
@@ -560,30 +564,49 @@ def make_edges(prob: Problem, s, branch_ratio=0.08):
     return edges
 
 
+#: Segments long enough to measure the scale on (a few pixels of click noise on a hand or an eye
+#: would move a ratio by several percent).
+SCALE_SEGMENTS = ("UT", "LC", "RC", "LUA", "RUA", "LLA", "RLA", "LUL", "RUL", "LLL", "RLL", "NK", "LF", "RF")
+
+
 def initial_scale(prob: Problem, parallel_segments):
     """Scale s (pixels per model unit) before the minimisation.
 
-    From the segments marked parallel (Proposition 3.1: their image length
-    is s L), the median of h / L; never below the smallest scale at which
-    every clicked segment fits (Taylor 2000), or most depth solutions would
-    be imaginary.
+    From the long segments marked parallel (Proposition 3.1: their image
+    length is s L): sum of image lengths over sum of model lengths, which
+    weighs each by its length.  Never far below the smallest scale at which
+    every long clicked segment fits (Taylor 2000), or most depth solutions
+    would be imaginary.
+    Returns ``(s, s_min)``.
     """
     clicked = {n: prob.uv[k] for k, n in enumerate(prob.sites)}
     rest = sk.rest_sites(prob.lengths0)
-    fit_scales, par_scales = [], []
-    for body, members, _ in BODIES:
-        m = [n for n in members if n in clicked]
-        for a, b in zip(m, m[1:]):
-            D = float(np.linalg.norm(rest[_SITE[b]] - rest[_SITE[a]]))
-            if D <= 0:
-                continue
-            h = float(np.linalg.norm(clicked[b] - clicked[a]))
-            fit_scales.append(h / D)
-            if body in parallel_segments:
-                par_scales.append(h / D)
-    s_min = max(fit_scales) if fit_scales else 1.0
-    if par_scales:
-        return max(float(np.median(par_scales)), 0.97 * s_min), s_min
+    fit_scales, h_par, L_par = [], 0.0, 0.0
+    for seg in SCALE_SEGMENTS:
+        sg = sk.segment(seg)
+        a = "sp" if sg.proximal in ("lc", "rc") else sg.proximal
+        b = sg.distal
+        if a not in clicked or b not in clicked:
+            continue
+        D = float(np.linalg.norm(rest[_SITE[b]] - rest[_SITE[a]]))
+        h = float(np.linalg.norm(clicked[b] - clicked[a]))
+        fit_scales.append(h / D)
+        if seg in parallel_segments:
+            h_par += h
+            L_par += D
+    if not fit_scales:   # no long segment clicked: any rigid pair will do
+        for body, members, _ in BODIES:
+            m = [n for n in members if n in clicked]
+            for a, b in zip(m, m[1:]):
+                D = float(np.linalg.norm(rest[_SITE[b]] - rest[_SITE[a]]))
+                if D > 0:
+                    fit_scales.append(float(np.linalg.norm(clicked[b] - clicked[a])) / D)
+    # The initial lengths are only estimates (a few % per segment), so the bound is taken from the
+    # second-largest ratio with 8 % slack rather than from the single largest.
+    fit_scales.sort()
+    s_min = 0.92 * (fit_scales[-2] if len(fit_scales) > 1 else fit_scales[-1]) if fit_scales else 1.0
+    if L_par > 0:
+        return max(h_par / L_par, s_min), s_min
     return s_min, s_min
 
 
@@ -614,7 +637,8 @@ class Candidates:
     lanes: dict = None     # the initial-pose batch, for diagnostics
 
 
-def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=60, torso_prior=1.0):
+def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=30, torso_prior=1.0,
+                  free_torso_lengths=True):
     """Step 3 (§4.4): whole-body starting poses, best first.
 
     Phase A fits the torso (global rotation, waist) to the torso's clicks
@@ -640,6 +664,11 @@ def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=
     freeA[[I_TX, I_TY]] = True
     freeA[I_ROOT] = True
     freeA[I_THETA] = CHAIN_DOFS[0]
+    if free_torso_lengths:
+        # The initial lengths can be several % off; let the torso's own lengths and the scale adjust
+        # (within the bounds and the population prior) so its fit judges the depth choices, not them.
+        freeA[I_LOGS] = True
+        freeA[I_U] = TORSO_TYPES
     maskA = prob.site_chain == 0
     pw = np.where(CHAIN_DOFS[0], torso_prior, 0.0)
     edgesA = [edges[k] for k in root_edges]
