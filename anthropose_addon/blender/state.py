@@ -147,6 +147,8 @@ def run_estimator(observation: dict, max_hypotheses: int = 8) -> dict:
         return estimate(observation, max_hypotheses=max_hypotheses)
     except AnthroposeError as e:
         raise UserError(str(e)) from None
+    except Exception as e:  # an estimator bug: a report for the artist, never a traceback
+        raise UserError(f"internal estimator error ({type(e).__name__}: {e}); please report it") from None
 
 
 def load_estimate(settings) -> dict | None:

@@ -6,6 +6,7 @@ Step 1 (the clicks) comes in the observation; Step 2 is
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from functools import lru_cache
@@ -261,6 +262,15 @@ def _flip_edges(prob: so.Problem, x, R, seg_id):
 def _solve(prob, obs, o, s0):
     warm = o["warm_start"]
     if warm is not None:
+        try:
+            L = np.array([warm["lengths"][s_] for s_ in sk.SEGMENT_NAMES], dtype=float)
+        except (KeyError, TypeError, ValueError):
+            raise AnthroposeError("warm_start is not a hypothesis of an anthropose.estimate/1: it has no lengths") from None
+        if not (np.all(np.isfinite(L)) and np.all(L > 0)):
+            raise AnthroposeError("warm_start hypothesis has non-positive or non-finite lengths")
+        # Re-solve around the previous body: its lengths become the reference (the bounds, bands and
+        # prior are absolute, so nothing else changes).
+        prob = dataclasses.replace(prob, lengths0=L)
         x, R = _warm_vector(prob, warm)
         flip = None
         for seg in obs.depth:
@@ -317,6 +327,12 @@ def estimate(observation, **options) -> dict:
         raise AnthroposeError("the solver did not converge to a finite pose; check the landmarks for swapped sides")
     out_h = [_hypothesis_dict(h, r, stats) for r, h in enumerate(hyps)]
     best = out_h[0]
+    for seg, sign in obs.depth.items():
+        want = "toward" if sign > 0 else "away"
+        if best["depth"].get(seg) != want:
+            warnings.append(
+                f"{seg} could not be turned {want} the camera while fitting the clicks within the joint limits; "
+                f"it lies {'nearly parallel to the image' if not best['depth'].get(seg) else best['depth'][seg]}")
     scale = best["camera"]["scale"]
     if best["rms_px"] > max(3.0, 0.02 * scale):
         warnings.append(
