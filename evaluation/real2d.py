@@ -120,6 +120,9 @@ def score_real(est: dict, p: dict, ctx, keep_sites=False) -> dict:
     out = {"rms_px": rms, "rms_px_reported": h.get("rms_px"), "mahalanobis": d_pop, "mahalanobis_cadre": d_cadre,
            "plausible": bool(d_pop * d_pop <= ref.threshold_d2), "limits_share": float(inside.mean()),
            "limits_all": bool(inside.all()), "violations": [sk.DOF_IDS[k] for k in np.flatnonzero(~inside)],
+           "violation_deg": {sk.DOF_IDS[k]: round(float(np.degrees(max(ctx.limits.lower[k] - a[k],
+                                                                        a[k] - ctx.limits.upper[k]))), 2)
+                             for k in np.flatnonzero(~inside)},
            "ratios": dict(zip(ctx.cover, r.tolist())), "n_hypotheses": len(est["hypotheses"])}
     if keep_sites:
         out["sites"] = h["sites"]
