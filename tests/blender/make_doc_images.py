@@ -1,8 +1,9 @@
-"""Render the picture for docs/addon.md: the skier photo with the fitted rig
+"""Render a picture for the README: the skier photo with the fitted rig
 (stand-in body mesh + bones) over it, through the add-on's operators.
 
     .venv/bin/python tests/blender/make_doc_images.py   # needs ../shared
-Writes docs/img/addon-skier.png.  Runs the add-on from the repo (no install).
+Writes build/addon-skier.png (not committed: the photo is CC BY 2.0 and its author must be credited
+before publishing it).  Runs the add-on from the repo (no install).
 """
 
 import json
@@ -70,10 +71,10 @@ def main():
     img = bpy.data.images.new("composite", w, h)
     img.pixels.foreach_set(C.ravel())
     (REPO / "docs/img").mkdir(parents=True, exist_ok=True)
-    img.filepath_raw = str(REPO / "docs/img/addon-skier.png")
+    img.filepath_raw = str(REPO / "build/addon-skier.png")
     img.file_format = "PNG"
     img.save()
-    print("wrote docs/img/addon-skier.png; best RMS", json.loads(s.estimate_json)["hypotheses"][0]["rms_px"])
+    print("wrote build/addon-skier.png; best RMS", json.loads(s.estimate_json)["hypotheses"][0]["rms_px"])
 
 
 if __name__ == "__main__":
