@@ -55,6 +55,7 @@ around it; the batch is several times faster here.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -655,6 +656,9 @@ def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=
     E, F = len(edges), len(prob.forced_pairs)
     n = len(prob.obs)
     seeds, base_targets = torso_hypotheses(prob, s, t, edges)
+    # Step 3 judges depth choices by the clicks, the limits and the initial lengths alone; the
+    # population prior on proportions belongs to Step 4.
+    prob = dataclasses.replace(prob, proportion_weight=0.0)
     S = len(seeds)
     # --- phase A: the torso, one lane per seed
     root_edges = [k for k, e in enumerate(edges) if e.chain == 0]
@@ -776,9 +780,13 @@ class Hypothesis:
     rms_px: float = 0.0
     plausibility: float = 0.0    # Step-3 score of its depth choices (lower: more plausible)
 
+    n_obs: int = 0
+
     @property
     def rank_key(self):
-        return self.cost + RANK_SCORE_WEIGHT * self.plausibility
+        # The reprojection error, not the whole cost: the proportion prior would otherwise rank a
+        # hypothesis by how average its lengths are rather than by how well its depth choices fit.
+        return self.n_obs * self.rms_px ** 2 + RANK_SCORE_WEIGHT * self.plausibility
 
     @property
     def scale(self):
@@ -825,7 +833,8 @@ def describe(prob: Problem, X, R_ref, cost, score=None):
         pred = np.column_stack([X[b, I_TX] + s[b] * P[b, prob.obs, 0], X[b, I_TY] - s[b] * P[b, prob.obs, 1]])
         rms = float(np.sqrt(np.mean(np.sum((pred - prob.uv) ** 2, axis=1))))
         out.append(Hypothesis(X[b].copy(), R_ref[b].copy(), float(cost[b]), L[b].copy(), P[b].copy(),
-                              R[b].copy(), R0[b].copy(), rms, 0.0 if score is None else float(score[b])))
+                              R[b].copy(), R0[b].copy(), rms, 0.0 if score is None else float(score[b]),
+                              len(prob.obs)))
     return out
 
 
@@ -871,9 +880,17 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
         X, cost = refine(prob, cand.X, cand.R_ref, free_lengths=free_lengths, max_iter=max_iter, keep_signs=keep)
     else:
         X = cand.X
-        r, _ = residuals(prob, X, cand.R_ref)
-        cost = np.einsum("bm,bm->b", r, r)
+    X, cost = _within_limits(prob, X, cand.R_ref)
     return distinct(describe(prob, X, cand.R_ref, cost, cand.score), max_hypotheses)
+
+
+def _within_limits(prob: Problem, X, R_ref):
+    """Clip the angles onto the joint limits (the hinges allow a fraction of a degree past them)
+    and return the parameters with their cost."""
+    X = X.copy()
+    X[:, I_THETA] = np.clip(X[:, I_THETA], prob.limits[:, 0], prob.limits[:, 1])
+    r, _ = residuals(prob, X, R_ref)
+    return X, np.einsum("bm,bm->b", r, r)
 
 
 def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_chain_edges=None):
@@ -890,4 +907,5 @@ def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_cha
 
         X, _ = levenberg_marquardt(fun, X, free, max_iter=max_iter)
     X, cost = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter)
+    X, cost = _within_limits(prob, X, R)
     return describe(prob, X, R, cost)[0]
