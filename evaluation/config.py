@@ -266,9 +266,23 @@ def load_config(path) -> dict:
     return validate(raw, name=path.stem)
 
 
+def code_fingerprint() -> str:
+    """Hash of the estimator's and the harness's code and data: a run resumes only the trials that the
+    same code produced (after an edit of the solver, old rows would silently mix with new ones)."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for folder in ("anthropose_addon/estimator", "evaluation"):
+        for f in sorted((root / folder).rglob("*")):
+            if f.suffix in (".py", ".json", ".csv") and "__pycache__" not in f.parts:
+                h.update(str(f.relative_to(root)).encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def config_hash(cfg: dict) -> str:
-    """Hash of everything that changes the trials (not workers/resume/output/render images)."""
+    """Hash of everything that changes the trials (not workers/resume/output/render images), and of the code."""
     c = copy.deepcopy(cfg)
     for k in ("workers", "resume", "output_dir", "description"):
         c.pop(k, None)
+    c["_code"] = code_fingerprint()
     return hashlib.sha256(json.dumps(c, sort_keys=True).encode()).hexdigest()[:16]
