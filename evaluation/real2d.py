@@ -19,14 +19,15 @@ import math
 import numpy as np
 
 from anthropose_addon.estimator import skeleton as sk
+from anthropose_addon.estimator.formats import COCO_KEYPOINT_SITES, LSP_JOINT_SITES
 
 from . import metrics as M
 from .config import resolve
 
 __all__ = ["load_people", "run_person", "write_report", "LSP_SITES", "COCO_SITES"]
 
-LSP_SITES = ("ra", "rk", "rh", "lh", "lk", "la", "rw", "re", "rs", "ls", "le", "lw", "sp", "vx")
-COCO_SITES = (None, "ly", "ry", None, None, "ls", "rs", "le", "re", "lw", "rw", "lh", "rh", "lk", "rk", "la", "ra")
+LSP_SITES = LSP_JOINT_SITES     # one definition of each format: the estimator's
+COCO_SITES = COCO_KEYPOINT_SITES
 LIMB_SEGMENTS = ("LUA", "RUA", "LLA", "RLA", "LUL", "RUL", "LLL", "RLL")
 _PEOPLE = {}
 

@@ -322,3 +322,20 @@ def test_estimator_imports_without_bpy():
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "estimate"
+
+
+def test_coco_keypoints_map_to_sites():
+    from anthropose_addon.estimator.formats import landmarks_from_coco
+    kp = np.zeros((17, 3))
+    kp[:, 0] = np.arange(17) * 10.0
+    kp[:, 1] = 100.0 + np.arange(17)
+    kp[:, 2] = 2
+    kp[0, 2] = 0          # nose not labelled (and not a site anyway)
+    kp[16, 2] = 0         # right ankle not labelled
+    lm = landmarks_from_coco(kp.ravel().tolist())
+    assert lm["ls"] == [50.0, 105.0] and lm["rs"] == [60.0, 106.0] and lm["la"] == [150.0, 115.0]
+    assert "ra" not in lm
+    assert lm["sp"] == [55.0, 105.5]               # between the shoulders
+    assert lm["at"] == [35.0, 103.5]               # between the ears
+    est = estimate({"landmarks": lm}, max_hypotheses=1)
+    assert est["hypotheses"]

@@ -28,14 +28,14 @@ def linux_zip() -> Path:
 
 @pytest.fixture(scope="session")
 def extension_zip() -> Path:
-    """The built linux zip: reuses dist/ when present, else runs `tools/build_extension.py`
-    (which needs the network for the SciPy wheels unless build/wheels/ has them)."""
+    """The linux zip, built from the working tree for this session (a zip left in dist/ by an earlier
+    build would test yesterday's code).  `tools/build_extension.py` caches the SciPy wheels in
+    build/wheels/, so only the first build needs the network."""
+    r = subprocess.run([sys.executable, str(REPO / "tools/build_extension.py")], capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.fail(f"building the extension failed:\n{r.stderr[-2000:]}")
     z = linux_zip()
-    if z is None:
-        r = subprocess.run([sys.executable, str(REPO / "tools/build_extension.py")], capture_output=True, text=True)
-        if r.returncode != 0:
-            pytest.fail(f"building the extension failed:\n{r.stderr[-2000:]}")
-        z = linux_zip()
+    assert z is not None, "tools/build_extension.py did not write dist/anthropose-*-linux_x64.zip"
     return z
 
 

@@ -15,9 +15,6 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 DATA = REPO.parent / "shared/data/annotations2d/coco"
-COCO = {"left_eye": "ly", "right_eye": "ry", "left_shoulder": "ls", "right_shoulder": "rs", "left_elbow": "le",
-        "right_elbow": "re", "left_wrist": "lw", "right_wrist": "rw", "left_hip": "lh", "right_hip": "rh",
-        "left_knee": "lk", "right_knee": "rk", "left_ankle": "la", "right_ankle": "ra"}
 
 
 def main():
@@ -27,12 +24,8 @@ def main():
     anthropose_addon.register()
     bpy.ops.wm.read_homefile(use_empty=True)
     coco = json.loads((DATA / "test_coco.json").read_text())
-    names = coco["categories"][0]["keypoints"]
-    kp = np.array(next(a for a in coco["annotations"] if a["image_id"] == 785)["keypoints"], float).reshape(-1, 3)
-    pts = {n: kp[i, :2].tolist() for i, n in enumerate(names) if kp[i, 2] > 0}
-    lms = {COCO[n]: v for n, v in pts.items() if n in COCO}
-    lms["at"] = list(np.mean([pts["left_ear"], pts["right_ear"]], axis=0))
-    lms["sp"] = list(np.mean([pts["left_shoulder"], pts["right_shoulder"]], axis=0))
+    from anthropose_addon.estimator.formats import landmarks_from_coco
+    lms = landmarks_from_coco(next(a for a in coco["annotations"] if a["image_id"] == 785)["keypoints"])
     obs_path = REPO / "build/skier_observation.json"
     obs_path.parent.mkdir(exist_ok=True)
     obs_path.write_text(json.dumps({"landmarks": lms, "image": {"width": 640, "height": 425}}))

@@ -22,10 +22,6 @@ pytestmark = pytest.mark.blender
 W, H = 640, 480
 CLICKED = ("vx", "ly", "ry", "at", "sp", "wt", "ls", "le", "lw", "lhd", "rs", "re", "rw", "rhd",
            "lh", "lk", "la", "lf", "rh", "rk", "ra", "rf")
-COCO_TO_SITES = {"left_eye": "ly", "right_eye": "ry", "left_shoulder": "ls", "right_shoulder": "rs",
-                 "left_elbow": "le", "right_elbow": "re", "left_wrist": "lw", "right_wrist": "rw",
-                 "left_hip": "lh", "right_hip": "rh", "left_knee": "lk", "right_knee": "rk",
-                 "left_ankle": "la", "right_ankle": "ra"}
 
 
 def sub(addon, name):
@@ -164,14 +160,9 @@ def test_skier_photo(empty_scene, addon, shared_dir, tmp_path):
     import bpy
     img = shared_dir / "annotations2d/coco/images/000000000785.jpg"
     coco = json.loads((shared_dir / "annotations2d/coco/test_coco.json").read_text())
-    names = coco["categories"][0]["keypoints"]
     ann = next(a for a in coco["annotations"] if a["image_id"] == 785)
-    kp = np.array(ann["keypoints"], float).reshape(-1, 3)
-    pts = {n: kp[i, :2].tolist() for i, n in enumerate(names) if kp[i, 2] > 0}
-    lms = {COCO_TO_SITES[n]: v for n, v in pts.items() if n in COCO_TO_SITES}
-    if "left_ear" in pts and "right_ear" in pts:
-        lms["at"] = list(np.mean([pts["left_ear"], pts["right_ear"]], axis=0))
-    lms["sp"] = list(np.mean([pts["left_shoulder"], pts["right_shoulder"]], axis=0))
+    from anthropose_addon.estimator.formats import landmarks_from_coco
+    lms = landmarks_from_coco(ann["keypoints"])
     obs = {"format": "anthropose.observation/1", "landmarks": lms, "image": {"width": 640, "height": 425}}
     lj = tmp_path / "skier.json"
     lj.write_text(json.dumps(obs))
