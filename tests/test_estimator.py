@@ -80,16 +80,23 @@ def test_analytic_jacobian_matches_finite_differences(seed):
     X, Rr = x[None], R[None]
     edges = so.make_edges(prob, 480.0)
     tg = np.array([[e.dz for e in edges]])
-    r, J = so.residuals(prob, X, Rr, edges, tg)
+    free = np.arange(so.N_PARAMS)
+    r, H, g = so.residuals(prob, X, Rr, edges, tg, free=free)
+    assert np.allclose(so.residuals(prob, X, Rr, edges, tg), r)        # r alone is the same r
     eps = 1e-6
+    J = np.empty((r.shape[1], so.N_PARAMS))
     for p in range(so.N_PARAMS):
         X2 = X.copy()
         X2[0, p] += eps
-        r2, _ = so.residuals(prob, X2, Rr, edges, tg)
-        num = (r2 - r)[0] / eps
-        smooth = np.abs(num - J[0, :, p]) < 1e-3 * (1 + np.abs(num).max())
-        # hinges may switch on between x and x + eps; everything else must agree
-        assert smooth.mean() > 0.98, f"parameter {p}"
+        J[:, p] = (so.residuals(prob, X2, Rr, edges, tg) - r)[0] / eps
+    # the normal equations from the analytic Jacobian match those of finite differences
+    # (hinges switching on between x and x + eps could spoil single entries: none at these points)
+    assert np.allclose(H[0], J.T @ J, rtol=1e-3, atol=1e-3 * np.abs(J.T @ J).max())
+    assert np.allclose(g[0], J.T @ r[0], rtol=1e-3, atol=1e-3 * np.abs(J.T @ r[0]).max())
+    # and a subset of free parameters gives the sub-blocks
+    sub = np.array([0, 1, 5, 10, 30, 50])
+    r2, H2, g2 = so.residuals(prob, X, Rr, edges, tg, free=sub)
+    assert np.allclose(H2[0], H[0][np.ix_(sub, sub)]) and np.allclose(g2[0], g[0][sub])
 
 
 def test_truth_is_a_zero_cost_point():
@@ -101,7 +108,7 @@ def test_truth_is_a_zero_cost_point():
                       ratios=[([sk.segment_index("LF")], [sk.segment_index("LUL")], -2.0, 0.0)])
     x = so.start_vector(500.0, np.array([500.0, 500.0]))
     x[so.I_THETA] = th
-    r, _ = so.residuals(prob, x[None], R[None])
+    r = so.residuals(prob, x[None], R[None])
     assert float((r ** 2).sum()) < 1e-18
 
 

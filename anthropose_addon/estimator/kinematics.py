@@ -142,7 +142,7 @@ class Kinematics:
         pivots = P[self.proximal[self.dof_segment]]
         return P, R, axes, pivots
 
-    def evaluate_batch(self, lengths, angles, root):
+    def evaluate_batch(self, lengths, angles, root, jacobian=True):
         """Batched :meth:`evaluate` with Jacobian data.
 
         Parameters
@@ -153,7 +153,7 @@ class Kinematics:
 
         Returns
         -------
-        P : (B, 25, 3); R : (B, 22, 3, 3); axes, pivots : (B, 41, 3)
+        P : (B, 25, 3); R : (B, 22, 3, 3); axes, pivots : (B, 41, 3) (only with ``jacobian``)
         """
         L = np.asarray(lengths, dtype=float)
         B = L.shape[0]
@@ -166,13 +166,16 @@ class Kinematics:
             Rc = root if p < 0 else R[:, p]
             a, b = self.seg_dofs[i]
             for k in range(a, b):
-                axes[:, k] = Rc @ self.dof_axes[k]
+                if jacobian:
+                    axes[:, k] = Rc @ self.dof_axes[k]
                 Rc = Rc @ Rd[:, k]
             R[:, i] = Rc
             P[:, self.distal[i]] = P[:, self.proximal[i]] + L[:, i, None] * (Rc @ self.rest[i])
             if i == 3:
                 P[:, self.lc] = P[:, self.sp]
                 P[:, self.rc] = P[:, self.sp]
+        if not jacobian:
+            return P, R
         pivots = P[:, self.proximal[self.dof_segment]]
         return P, R, axes, pivots
 

@@ -212,152 +212,245 @@ def _root_rotation(R_ref, r):
 
 
 def _pose(prob: Problem, X, R_ref):
-    """Lengths, sites, frames and d(sites)/d(params) for a batch of parameter vectors."""
+    """Lengths, sites, frames and global rotation for a batch of parameter vectors."""
+    u = X[:, I_U]
+    L = prob.lengths0[None, :] * np.exp(u[:, KIN.type_of_segment])
+    R0, _ = _root_rotation(R_ref, X[:, I_ROOT])
+    P, R = KIN.evaluate_batch(L, X[:, I_THETA], R0, jacobian=False)
+    return L, P, R, R0, None
+
+
+def _cross(a, b):
+    """Cross product of broadcast 3-vectors (np.cross is generic and several times slower here)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def _site_jacobian(L, P, R, root_axes, axes, pivots, q, S):
+    """d(sites S)/d(pose parameters q), shape (B, len(q), len(S), 3).
+
+    ``q`` indexes [root rotation (3), angles (41), log-lengths (13)] (the parameter vector past
+    log s, tx, ty).  Only the requested parameters and sites are computed.
+    """
+    B = P.shape[0]
+    G = np.zeros((B, len(q), len(S), 3))
+    PS = P[:, S]
+    qr = np.flatnonzero(q < 3)
+    if qr.size:
+        G[:, qr] = _cross(root_axes[:, q[qr], None, :], PS[:, None])
+    qa = np.flatnonzero((q >= 3) & (q < 3 + N_DOF))
+    if qa.size:
+        k = q[qa] - 3
+        G[:, qa] = _cross(axes[:, k, None, :], PS[:, None] - pivots[:, k, None, :]) * KIN.dof_moved[k][:, S][None, :, :, None]
+    ql = np.flatnonzero(q >= 3 + N_DOF)
+    if ql.size:
+        t = q[ql] - 3 - N_DOF
+        vec = L[:, :, None] * np.matmul(R, KIN.rest[:, :, None])[..., 0]            # (B, 22, 3)
+        Jseg = KIN.length_moved[:, S][None, :, :, None] * vec[:, :, None, :]         # (B, 22, |S|, 3)
+        G[:, ql] = np.einsum("ts,bsij->btij", KIN.type_matrix[t], Jseg)
+    return G
+
+
+def residuals(prob: Problem, X, R_ref, edges=(), targets=None, site_mask=None, prior=None, signs=None,
+              free=None):
+    """Residuals of the objective, and with ``free`` the Gauss-Newton normal equations.
+
+    Residual blocks, all in pixels and always in this order: image (2 per
+    clicked site, or those in ``site_mask``), depth targets (one per edge,
+    Step 3 only), forced depth signs (hinge), joint limits (hinge), length
+    bounds (hinge), an optional prior ``(weights (41,), centre (41,))`` on
+    the angles, the gauge, covering ratios (hinge), with ``signs = (i, j,
+    sign (B, K))`` hinges that keep the depth order of site pairs (a
+    hypothesis stays in its own depth-sign basin while it is refined), the
+    population prior on proportions, a pull of the lengths to their
+    initial values.
+
+    Parameters
+    ----------
+    free : ndarray of int, optional
+        Indices of the parameters being solved for.
+
+    Returns
+    -------
+    r : ndarray, shape (B, m)
+    H, g : ndarray, shape (B, p, p) and (B, p)
+        Only with ``free`` (p = len(free)): ``J^T J`` and ``J^T r`` over the
+        free parameters.  The many rows that touch one parameter each
+        (limits, bounds, priors) go straight onto the diagonal.
+    """
     B = X.shape[0]
+    jac = free is not None
+    s = np.exp(X[:, I_LOGS])
     u = X[:, I_U]
     L = prob.lengths0[None, :] * np.exp(u[:, KIN.type_of_segment])
     R0, root_axes = _root_rotation(R_ref, X[:, I_ROOT])
-    P, R, axes, pivots = KIN.evaluate_batch(L, X[:, I_THETA], R0)
-    G = np.empty((B, N_PARAMS - 3, P.shape[1], 3))
-    G[:, 0:3] = np.cross(root_axes[:, :, None, :], P[:, None, :, :])
-    G[:, 3:3 + N_DOF] = KIN.angle_jacobian(P, axes, pivots)
-    G[:, 3 + N_DOF:] = KIN.log_length_jacobian(L, R)
-    return L, P, R, R0, G
-
-
-def residuals(prob: Problem, X, R_ref, edges=(), targets=None, with_image=True, site_mask=None,
-              prior=None, signs=None):
-    """Stacked residuals r (B, m) and Jacobian J (B, m, N_PARAMS).
-
-    Residual blocks, all in pixels: image (2 per clicked site, or those in
-    ``site_mask``), depth targets (one per edge, initial-pose stage only),
-    forced depth signs (hinge), joint limits (hinge), length bounds
-    (hinge), an optional prior ``(weights (41,), centre (41,))`` on the
-    angles, the gauge, covering ratios (hinge), and with ``signs = (i, j,
-    sign (B, K))`` hinges that keep the depth order of site pairs (a
-    hypothesis stays in its own depth-sign basin while it is refined).
-    """
-    B = X.shape[0]
-    s = np.exp(X[:, I_LOGS])
-    L, P, R, R0, G = _pose(prob, X, R_ref)
+    if jac:
+        P, R, axes, pivots = KIN.evaluate_batch(L, X[:, I_THETA], R0)
+    else:
+        P, R = KIN.evaluate_batch(L, X[:, I_THETA], R0, jacobian=False)
     o = prob.obs if site_mask is None else prob.obs[site_mask]
     uv = prob.uv if site_mask is None else prob.uv[site_mask]
-    rs, js = [], []
-    if with_image:
-        n = len(o)
-        r_img = np.empty((B, n, 2))
-        r_img[:, :, 0] = X[:, None, I_TX] + s[:, None] * P[:, o, 0] - uv[None, :, 0]
-        r_img[:, :, 1] = X[:, None, I_TY] - s[:, None] * P[:, o, 1] - uv[None, :, 1]
-        J = np.zeros((B, n, 2, N_PARAMS))
-        J[:, :, 0, I_LOGS] = s[:, None] * P[:, o, 0]
-        J[:, :, 1, I_LOGS] = -s[:, None] * P[:, o, 1]
-        J[:, :, 0, I_TX] = 1.0
-        J[:, :, 1, I_TY] = 1.0
-        Go = G[:, :, o, :]                                   # (B, q, n, 3)
-        J[:, :, 0, 3:] = s[:, None, None] * np.moveaxis(Go[..., 0], 1, 2)
-        J[:, :, 1, 3:] = -s[:, None, None] * np.moveaxis(Go[..., 1], 1, 2)
-        rs.append(r_img.reshape(B, -1))
-        js.append(J.reshape(B, -1, N_PARAMS))
+    rs = []
+    dense_r, dense_J = [], []           # rows with several parameters: (B, k) and (B, k, p)
+    if jac:
+        free = np.asarray(free)
+        nf = free.size
+        col = -np.ones(N_PARAMS, dtype=int)
+        col[free] = np.arange(nf)
+        hdiag = np.zeros((B, nf))
+        gdiag = np.zeros((B, nf))
+        pose_cols = np.flatnonzero(free >= 3)
+        q = free[pose_cols] - 3
+        pair_sites = [e.i for e in edges] + [e.j for e in edges] + [x for pr in prob.forced_pairs for x in pr[:2]]
+        if signs is not None:
+            pair_sites += list(signs[0]) + list(signs[1])
+        S = np.unique(np.concatenate([o, np.asarray(pair_sites, dtype=int)]))
+        where = {site: k for k, site in enumerate(S)}
+        G = _site_jacobian(L, P, R, root_axes, axes, pivots, q, S)          # (B, |q|, |S|, 3)
+
+        def pose_J(sites, comp):
+            return np.moveaxis(G[:, :, [where[x] for x in sites], comp], 1, 2)   # (B, k, |q|)
+
+    n = len(o)
+    r_img = np.empty((B, n, 2))
+    r_img[:, :, 0] = X[:, None, I_TX] + s[:, None] * P[:, o, 0] - uv[None, :, 0]
+    r_img[:, :, 1] = X[:, None, I_TY] - s[:, None] * P[:, o, 1] - uv[None, :, 1]
+    rs.append(r_img.reshape(B, -1))
+    if jac:
+        J = np.zeros((B, n, 2, nf))
+        if col[I_LOGS] >= 0:
+            J[:, :, 0, col[I_LOGS]] = s[:, None] * P[:, o, 0]
+            J[:, :, 1, col[I_LOGS]] = -s[:, None] * P[:, o, 1]
+        if col[I_TX] >= 0:
+            J[:, :, 0, col[I_TX]] = 1.0
+        if col[I_TY] >= 0:
+            J[:, :, 1, col[I_TY]] = 1.0
+        J[:, :, 0, pose_cols] = s[:, None, None] * pose_J(o, 0)
+        J[:, :, 1, pose_cols] = -s[:, None, None] * pose_J(o, 1)
+        dense_r.append(rs[-1])
+        dense_J.append(J.reshape(B, 2 * n, nf))
+
+    def depth_rows(ii, jj, r, scale):
+        """Jacobian of rows ``r = scale * s * (z_j - z_i) + const`` (scale (B, k))."""
+        J = np.zeros((B, len(ii), nf))
+        if col[I_LOGS] >= 0:
+            J[:, :, col[I_LOGS]] = r
+        J[:, :, pose_cols] = (scale * s[:, None])[:, :, None] * (pose_J(jj, 2) - pose_J(ii, 2))
+        dense_r.append(r)
+        dense_J.append(J)
+
     if len(edges):
         ii = np.array([e.i for e in edges])
         jj = np.array([e.j for e in edges])
         w = prob.depth_weight
-        dz = P[:, jj, 2] - P[:, ii, 2]
-        r = w * s[:, None] * (dz - targets)
-        J = np.zeros((B, len(edges), N_PARAMS))
-        J[:, :, I_LOGS] = r
-        J[:, :, 3:] = w * s[:, None, None] * np.moveaxis(G[:, :, jj, 2] - G[:, :, ii, 2], 1, 2)
+        r = w * s[:, None] * (P[:, jj, 2] - P[:, ii, 2] - targets)
         rs.append(r)
-        js.append(J)
+        if jac:
+            depth_rows(ii, jj, r, np.full((B, len(ii)), w))
     if prob.forced_pairs:
-        ii = np.array([p[0] for p in prob.forced_pairs])
-        jj = np.array([p[1] for p in prob.forced_pairs])
-        sg = np.array([p[2] for p in prob.forced_pairs], dtype=float)
+        ii = np.array([x[0] for x in prob.forced_pairs])
+        jj = np.array([x[1] for x in prob.forced_pairs])
+        sg = np.array([x[2] for x in prob.forced_pairs], dtype=float)
         w = prob.forced_weight
         val = sg[None] * (P[:, jj, 2] - P[:, ii, 2])
         active = val < 0
         r = np.where(active, w * s[:, None] * val, 0.0)
-        J = np.zeros((B, len(ii), N_PARAMS))
-        J[:, :, I_LOGS] = r
-        J[:, :, 3:] = (active * w * s[:, None] * sg[None])[:, :, None] * np.moveaxis(G[:, :, jj, 2] - G[:, :, ii, 2], 1, 2)
         rs.append(r)
-        js.append(J)
+        if jac:
+            depth_rows(ii, jj, r, active * w * sg[None])
     # joint limits (hinge): zero inside [lower, upper]
     th = X[:, I_THETA]
-    lo_, hi_ = prob.limits[:, 0], prob.limits[:, 1]
-    viol = th - np.clip(th, lo_, hi_)
-    w = prob.limit_weight
-    rs.append(w * viol)
-    J = np.zeros((B, N_DOF, N_PARAMS))
-    J[:, np.arange(N_DOF), 6 + np.arange(N_DOF)] = w * (viol != 0)
-    js.append(J)
+    viol = th - np.clip(th, prob.limits[:, 0], prob.limits[:, 1])
+    rs.append(prob.limit_weight * viol)
+    diag = [(slice(6, 6 + N_DOF), prob.limit_weight * (viol != 0), rs[-1])]
     # length bounds (hinge) on log L of every length type
-    logL = prob.log_type0[None, :] + X[:, I_U]
+    logL = prob.log_type0[None, :] + u
     viol = logL - np.clip(logL, prob.log_bounds[:, 0], prob.log_bounds[:, 1])
-    w = prob.length_weight
-    rs.append(w * viol)
-    J = np.zeros((B, N_TYPES, N_PARAMS))
-    J[:, np.arange(N_TYPES), I_U.start + np.arange(N_TYPES)] = w * (viol != 0)
-    js.append(J)
+    rs.append(prob.length_weight * viol)
+    diag.append((I_U, prob.length_weight * (viol != 0), rs[-1]))
     if prior is not None:
         pw, pc = prior
         rs.append(pw[None] * (th - pc[None]))
-        J = np.zeros((B, N_DOF, N_PARAMS))
-        J[:, np.arange(N_DOF), 6 + np.arange(N_DOF)] = pw[None]
-        js.append(J)
+        diag.append((slice(6, 6 + N_DOF), np.broadcast_to(pw, (B, N_DOF)), rs[-1]))
     # gauge: mean log-length offset is zero
-    r = prob.gauge_weight * X[:, I_U].mean(axis=1, keepdims=True)
-    J = np.zeros((B, 1, N_PARAMS))
-    J[:, 0, I_U] = prob.gauge_weight / N_TYPES
-    rs.append(r)
-    js.append(J)
+    rs.append(prob.gauge_weight * u.mean(axis=1, keepdims=True))
+    if jac:
+        J = np.zeros((B, 1, nf))
+        cu = col[I_U]
+        J[:, 0, cu[cu >= 0]] = prob.gauge_weight / N_TYPES
+        dense_r.append(rs[-1])
+        dense_J.append(J)
     if prob.ratios:
         K = len(prob.ratios)
         r = np.zeros((B, K))
-        J = np.zeros((B, K, N_PARAMS))
+        Ju = np.zeros((B, K, N_TYPES))
         for k, (num, den, lo, hi) in enumerate(prob.ratios):
             Ln = L[:, num].sum(axis=1)
             Ld = L[:, den].sum(axis=1)
             lr = np.log(Ln) - np.log(Ld)
-            viol = np.where(lr > hi, lr - hi, np.where(lr < lo, lr - lo, 0.0))
-            active = viol != 0
-            r[:, k] = prob.ratio_weight * viol
-            # d lr / d u_t = sum_{seg in num of type t} L_seg / Ln - (same for den)
-            dn = (L[:, num] / Ln[:, None]) @ KIN.type_matrix[:, num].T
-            dd = (L[:, den] / Ld[:, None]) @ KIN.type_matrix[:, den].T
-            J[:, k, I_U] = prob.ratio_weight * active[:, None] * (dn - dd)
+            v = np.where(lr > hi, lr - hi, np.where(lr < lo, lr - lo, 0.0))
+            r[:, k] = prob.ratio_weight * v
+            if jac:
+                # d lr / d u_t = sum_{seg in num of type t} L_seg / Ln - (same for den)
+                dn = (L[:, num] / Ln[:, None]) @ KIN.type_matrix[:, num].T
+                dd = (L[:, den] / Ld[:, None]) @ KIN.type_matrix[:, den].T
+                Ju[:, k] = prob.ratio_weight * (v != 0)[:, None] * (dn - dd)
         rs.append(r)
-        js.append(J)
+        if jac:
+            _u_rows(dense_r, dense_J, r, Ju, col, nf)
     if signs is not None:
         ii, jj, sg = signs
         w = prob.forced_weight
         val = sg * (P[:, jj, 2] - P[:, ii, 2])
         active = val < 0
         r = np.where(active, w * s[:, None] * val, 0.0)
-        J = np.zeros((B, len(ii), N_PARAMS))
-        J[:, :, I_LOGS] = r
-        J[:, :, 3:] = (active * w * s[:, None] * sg)[:, :, None] * np.moveaxis(G[:, :, jj, 2] - G[:, :, ii, 2], 1, 2)
         rs.append(r)
-        js.append(J)
+        if jac:
+            depth_rows(ii, jj, r, active * w * sg)
     if prob.proportion_weight > 0 and prob.proportion_whiten is not None:
         # Mahalanobis prior of the population on log(L_type / stature)
         c = STATURE_COEF[None, :] * L                                   # (B, 22)
         S_ = c.sum(axis=1)
-        Lt = L[:, FIRST_OF_TYPE]
-        rel = np.log(Lt) - np.log(S_)[:, None]
+        rel = np.log(L[:, FIRST_OF_TYPE]) - np.log(S_)[:, None]
         W = prob.proportion_whiten
         w = prob.proportion_weight
         rs.append(w * (rel - prob.proportion_mean[None]) @ W.T)
-        drel = np.eye(N_TYPES)[None] - ((c @ KIN.type_matrix.T) / S_[:, None])[:, None, :]   # (B, 13, 13)
-        J = np.zeros((B, W.shape[0], N_PARAMS))
-        J[:, :, I_U] = w * np.einsum("ij,bjk->bik", W, drel)
-        js.append(J)
+        if jac:
+            drel = np.eye(N_TYPES)[None] - ((c @ KIN.type_matrix.T) / S_[:, None])[:, None, :]   # (B, 13, 13)
+            _u_rows(dense_r, dense_J, rs[-1], w * np.einsum("ij,bjk->bik", W, drel), col, nf)
     # weak pull of the lengths toward their initial estimate (zero when it is right)
-    rs.append(prob.length_prior * X[:, I_U])
-    J = np.zeros((B, N_TYPES, N_PARAMS))
-    J[:, np.arange(N_TYPES), I_U.start + np.arange(N_TYPES)] = prob.length_prior
-    js.append(J)
-    return np.concatenate(rs, axis=1), np.concatenate(js, axis=1)
+    rs.append(prob.length_prior * u)
+    diag.append((I_U, np.full((B, N_TYPES), prob.length_prior), rs[-1]))
+    r_all = np.concatenate(rs, axis=1)
+    if not jac:
+        return r_all
+    for sl, d, r in diag:
+        c_ = col[sl]
+        m = c_ >= 0
+        if m.any():
+            hdiag[:, c_[m]] += d[:, m] ** 2
+            gdiag[:, c_[m]] += d[:, m] * r[:, m]
+    Jd = np.concatenate(dense_J, axis=1)
+    rd = np.concatenate(dense_r, axis=1)
+    Jt = Jd.transpose(0, 2, 1)
+    H = np.matmul(Jt, Jd)
+    H[:, np.arange(nf), np.arange(nf)] += hdiag
+    g = np.matmul(Jt, rd[..., None])[..., 0] + gdiag
+    return r_all, H, g
+
+
+def _u_rows(dense_r, dense_J, r, Ju, col, nf):
+    """Rows that depend on the log-lengths only: (B, k) residuals, (B, k, 13) Jacobian."""
+    B, k = r.shape
+    J = np.zeros((B, k, nf))
+    cu = col[I_U]
+    m = cu >= 0
+    J[:, :, cu[m]] = Ju[:, :, m]
+    dense_r.append(r)
+    dense_J.append(J)
 
 
 def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-4, max_rot_step=0.5):
@@ -371,8 +464,10 @@ def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-4, max_rot_step=0.5):
     Parameters
     ----------
     fun : callable
-        ``fun(X, lanes) -> (r (b, m), J (b, m, p))`` for the rows ``lanes``
-        of the batch (X has b rows).
+        ``fun(X, lanes, free)`` for the rows ``lanes`` of the batch (X has
+        those rows): with ``free=None`` the residuals r (b, m); with the free
+        parameter indices ``(r, H, g)``, the normal equations (see
+        :func:`residuals`).  Trial steps ask for r only.
     X : ndarray, shape (B, p)
         Starting points (a modified copy is returned).
     free : ndarray of bool, shape (p,)
@@ -390,8 +485,7 @@ def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-4, max_rot_step=0.5):
     B, p = X.shape
     fi = np.flatnonzero(free)
     rot = np.isin(fi, np.arange(3, 6 + N_DOF))          # rotation parameters among the free ones
-    r, J = fun(X, np.arange(B))
-    J = J[:, :, fi]
+    r, H, g = fun(X, np.arange(B), fi)
     cost = np.einsum("bm,bm->b", r, r)
     lam = np.full(B, 1e-3)
     active = np.ones(B, dtype=bool)
@@ -400,28 +494,27 @@ def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-4, max_rot_step=0.5):
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
-        Ja, ra = J[idx], r[idx]
-        Jt_ = Ja.transpose(0, 2, 1)
-        g = np.matmul(Jt_, ra[..., None])[..., 0]
-        H = np.matmul(Jt_, Ja)
-        d = np.einsum("bpp->bp", H)
+        Ha, ga = H[idx], g[idx]
+        d = np.einsum("bpp->bp", Ha)
         # Marquardt scaling, floored so that weakly observed parameters are still damped.
         d = np.maximum(d, 1e-6 * d.max(axis=1, keepdims=True) + 1e-12)
-        A = H + (lam[idx, None] * d)[:, :, None] * eye[None]
-        step = -np.linalg.solve(A, g[..., None])[..., 0]
+        A = Ha + (lam[idx, None] * d)[:, :, None] * eye[None]
+        step = -np.linalg.solve(A, ga[..., None])[..., 0]
         # Rotations change by at most max_rot_step per step: the model is far from linear beyond.
         if rot.any():
             big = np.abs(step[:, rot]).max(axis=1)
             step *= np.minimum(1.0, max_rot_step / np.maximum(big, 1e-300))[:, None]
         Xt = X[idx].copy()
         Xt[:, fi] += step
-        rt, Jt = fun(Xt, idx)
-        Jt = Jt[:, :, fi]
+        rt = fun(Xt, idx, None)
         ct = np.einsum("bm,bm->b", rt, rt)
         ok = ct < cost[idx]
         acc = idx[ok]
         gain = cost[acc] - ct[ok]
-        X[acc], r[acc], J[acc], cost[acc] = Xt[ok], rt[ok], Jt[ok], ct[ok]
+        if acc.size:
+            X[acc] = Xt[ok]
+            r_acc, H[acc], g[acc] = fun(X[acc], acc, fi)
+            cost[acc] = np.einsum("bm,bm->b", r_acc, r_acc)
         lam[acc] = np.maximum(lam[acc] * 0.3, 1e-9)
         lam[idx[~ok]] *= 8.0
         done = np.zeros(B, dtype=bool)
@@ -678,8 +771,9 @@ def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=
     edgesA = [edges[k] for k in root_edges]
     tA = base_targets[:, root_edges]
 
-    def funA(X, lanes):
-        return residuals(prob, X, RA[lanes], edgesA, tA[lanes], site_mask=maskA, prior=(pw, np.zeros(N_DOF)))
+    def funA(X, lanes, free):
+        return residuals(prob, X, RA[lanes], edgesA, tA[lanes], site_mask=maskA, prior=(pw, np.zeros(N_DOF)),
+                         free=free)
 
     XA, costA = levenberg_marquardt(funA, XA, freeA, max_iter=max_iter)
     # Keep the torso fits that explain the torso (a few; a mirrored torso can fit as well).
@@ -712,11 +806,11 @@ def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=
     freeB = np.zeros(N_PARAMS, dtype=bool)
     freeB[I_THETA] = CHAIN_DOFS[1:].any(axis=0)
 
-    def funB(X, lanes):
-        return residuals(prob, X, RB[lanes], edges, targets[lanes])
+    def funB(X, lanes, free):
+        return residuals(prob, X, RB[lanes], edges, targets[lanes], free=free)
 
     XB, _ = levenberg_marquardt(funB, XB, freeB, max_iter=max_iter)
-    r, _ = funB(XB, np.arange(B))
+    r = funB(XB, np.arange(B), None)
     r_img = r[:, :2 * n].reshape(B, n, 2)
     r_edge = r[:, 2 * n:2 * n + E]
     r_lim = r[:, 2 * n + E + F:2 * n + E + F + N_DOF]
@@ -818,8 +912,8 @@ def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter
         sg = np.sign(P[:, jj, 2] - P[:, ii, 2])
         signs = (ii, jj, sg)
 
-    def fun(Z, lanes):
-        return residuals(prob, Z, R_ref[lanes], signs=None if signs is None else (ii, jj, sg[lanes]))
+    def fun(Z, lanes, free):
+        return residuals(prob, Z, R_ref[lanes], signs=None if signs is None else (ii, jj, sg[lanes]), free=free)
 
     return levenberg_marquardt(fun, X, free, max_iter=max_iter)
 
@@ -889,7 +983,7 @@ def _within_limits(prob: Problem, X, R_ref):
     and return the parameters with their cost."""
     X = X.copy()
     X[:, I_THETA] = np.clip(X[:, I_THETA], prob.limits[:, 0], prob.limits[:, 1])
-    r, _ = residuals(prob, X, R_ref)
+    r = residuals(prob, X, R_ref)
     return X, np.einsum("bm,bm->b", r, r)
 
 
@@ -902,8 +996,8 @@ def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_cha
         free = np.zeros(N_PARAMS, dtype=bool)
         free[I_THETA] = CHAIN_DOFS[chain]
 
-        def fun(Z, lanes):
-            return residuals(prob, Z, R, edges, targets[None, :])
+        def fun(Z, lanes, free):
+            return residuals(prob, Z, R, edges, targets[None, :], free=free)
 
         X, _ = levenberg_marquardt(fun, X, free, max_iter=max_iter)
     X, cost = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter)
