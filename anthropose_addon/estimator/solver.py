@@ -56,7 +56,9 @@ around it; the batch is several times faster here.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
+import json
 import math
 from dataclasses import dataclass, field
 
@@ -96,6 +98,9 @@ STATURE_COEF = np.array([sk.model_stature(np.eye(len(sk.SEGMENTS))[i]) for i in 
 FIRST_OF_TYPE = np.array([sk.segment_index(segs[0]) for _, segs in sk.LENGTH_TYPES])
 #: Weight of the Step-3 plausibility score when ranking refined hypotheses.
 RANK_SCORE_WEIGHT = 0.25
+#: Weight (px^2 per squared standard deviation) of the pose prior when ranking: it only orders
+#: hypotheses that fit about equally well, it never pulls a fitted pose.
+POSE_PRIOR_WEIGHT = 2.0
 MINOR_BODIES = ("LHD", "RHD", "HD")
 CHAIN_JOINTS = (("wt", "lc", "rc"), ("sp", "at"), ("ls", "le", "lw"), ("rs", "re", "rw"),
                 ("lh", "lk", "la"), ("rh", "rk", "ra"))
@@ -875,12 +880,14 @@ class Hypothesis:
     plausibility: float = 0.0    # Step-3 score of its depth choices (lower: more plausible)
 
     n_obs: int = 0
+    naturalness: float = 0.0     # squared distance of the angles from real movement (pose prior)
 
     @property
     def rank_key(self):
         # The reprojection error, not the whole cost: the proportion prior would otherwise rank a
         # hypothesis by how average its lengths are rather than by how well its depth choices fit.
-        return self.n_obs * self.rms_px ** 2 + RANK_SCORE_WEIGHT * self.plausibility
+        return (self.n_obs * self.rms_px ** 2 + RANK_SCORE_WEIGHT * self.plausibility
+                + POSE_PRIOR_WEIGHT * self.naturalness)
 
     @property
     def scale(self):
@@ -928,8 +935,31 @@ def describe(prob: Problem, X, R_ref, cost, score=None):
         rms = float(np.sqrt(np.mean(np.sum((pred - prob.uv) ** 2, axis=1))))
         out.append(Hypothesis(X[b].copy(), R_ref[b].copy(), float(cost[b]), L[b].copy(), P[b].copy(),
                               R[b].copy(), R0[b].copy(), rms, 0.0 if score is None else float(score[b]),
-                              len(prob.obs)))
+                              len(prob.obs), pose_naturalness(X[b, I_THETA])))
     return out
+
+
+@functools.lru_cache(maxsize=1)
+def _pose_prior():
+    """Mean and SD (radians, (41,)) of the joint angles of real movement (``data/pose_prior.json``,
+    from CMU motion capture by ``tools/derive_pose_prior.py``); None if the file is missing."""
+    try:
+        from importlib import resources
+        doc = json.loads((resources.files(__package__) / "data" / "pose_prior.json").read_text(encoding="utf-8"))
+    except Exception:  # pragma: no cover - a build without the file ranks without it
+        return None
+    if doc.get("dofs") != list(sk.DOF_IDS):
+        return None
+    return np.radians(doc["mean_deg"]), np.radians(doc["sd_deg"])
+
+
+def pose_naturalness(theta):
+    """Sum of squared standardised distances of the angles from the pose prior (0 without one)."""
+    pp = _pose_prior()
+    if pp is None:
+        return 0.0
+    mu, sd = pp
+    return float(np.sum(((np.asarray(theta) - mu) / sd) ** 2))
 
 
 def depth_signature(h: Hypothesis, min_sin=0.1):
