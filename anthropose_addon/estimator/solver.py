@@ -826,6 +826,12 @@ def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=
         if ks:
             chain_cost[:, c] += (r_edge[:, ks] ** 2).sum(axis=1)
         chain_cost[:, c] += (r_lim[:, CHAIN_DOFS[c]] ** 2).sum(axis=1)
+    # which options of a limb go forward also weighs how natural they are (pose prior, ranking only)
+    pp = _pose_prior()
+    if pp is not None:
+        z2 = ((XB[:, I_THETA] - pp[0]) / pp[1]) ** 2
+        for c in range(1, N_CHAINS):
+            chain_cost[:, c] += POSE_PRIOR_WEIGHT * z2[:, CHAIN_DOFS[c]].sum(axis=1)
     # --- combine the best options of every limb, per seed
     cands = []
     for si in range(S):
