@@ -63,7 +63,9 @@ def lane_trace(obs, **opts) -> dict:
     def wrapped(prob, X, *a, **k):
         t0 = time.perf_counter()
         out = orig(prob, X, *a, **k)
-        calls.append((X.shape[0], out[1].shape[1], time.perf_counter() - t0))
+        # residuals() returns r alone (trial steps) or (r, H, g) (accepted steps): record the rows of r
+        r = out[0] if isinstance(out, tuple) else out
+        calls.append((X.shape[0], r.shape[1], time.perf_counter() - t0))
         return out
 
     so.residuals = wrapped
