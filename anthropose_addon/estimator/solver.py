@@ -1028,14 +1028,20 @@ def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_cha
     X = np.asarray(x, dtype=float)[None, :]
     R = np.asarray(R_ref, dtype=float)[None]
     if flip_chain_edges is not None:
+        # Re-fit the flipped segment's limb to its new depth targets, from where it is and from the
+        # neutral start (the mirrored pose is often far from the current one), and keep the better.
         edges, targets, chain = flip_chain_edges
         free = np.zeros(N_PARAMS, dtype=bool)
         free[I_THETA] = CHAIN_DOFS[chain]
+        X2 = np.repeat(X, 2, axis=0)
+        X2[1, I_THETA][CHAIN_DOFS[chain]] = start_vector(1.0, (0.0, 0.0))[I_THETA][CHAIN_DOFS[chain]]
+        R2 = np.repeat(R, 2, axis=0)
 
         def fun(Z, lanes, free):
-            return residuals(prob, Z, R, edges, targets[None, :], free=free)
+            return residuals(prob, Z, R2[lanes], edges, np.repeat(targets[None, :], len(lanes), axis=0), free=free)
 
-        X, _ = levenberg_marquardt(fun, X, free, max_iter=max_iter)
+        X2, c2 = levenberg_marquardt(fun, X2, free, max_iter=max_iter)
+        X = X2[[int(np.argmin(c2))]]
     X, cost = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter)
     X, cost = _within_limits(prob, X, R)
     return describe(prob, X, R, cost)[0]
