@@ -101,6 +101,8 @@ RANK_SCORE_WEIGHT = 0.25
 #: Weight (px^2 per squared standard deviation) of the pose prior when ranking: it only orders
 #: hypotheses that fit about equally well, it never pulls a fitted pose.
 POSE_PRIOR_WEIGHT = 2.0
+#: Pixels per standard deviation of the pose prior inside Step 4 (a weak pull; see refine()).
+POSE_PRIOR_FIT = 0.5
 MINOR_BODIES = ("LHD", "RHD", "HD")
 CHAIN_JOINTS = (("wt", "lc", "rc"), ("sp", "at"), ("ls", "le", "lw"), ("rs", "re", "rw"),
                 ("lh", "lk", "la"), ("rh", "rk", "ra"))
@@ -925,8 +927,14 @@ def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter
         sg = np.sign(P[:, jj, 2] - P[:, ii, 2])
         signs = (ii, jj, sg)
 
+    # A weak pull toward the angles of real movement: it settles what no click observes (wrist
+    # pronation, the foot's roll, a straight limb's twist) at natural values instead of zero.
+    pp = _pose_prior()
+    prior = None if pp is None or POSE_PRIOR_FIT <= 0 else (POSE_PRIOR_FIT / pp[1], pp[0])
+
     def fun(Z, lanes, free):
-        return residuals(prob, Z, R_ref[lanes], signs=None if signs is None else (ii, jj, sg[lanes]), free=free)
+        return residuals(prob, Z, R_ref[lanes], signs=None if signs is None else (ii, jj, sg[lanes]), free=free,
+                         prior=prior)
 
     return levenberg_marquardt(fun, X, free, max_iter=max_iter)
 
