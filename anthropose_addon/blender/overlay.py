@@ -123,6 +123,27 @@ def settings_geometry(context, settings, active_site=None):
     return build_geometry(lms, par, rect, state.image_size(settings), active_site, settings.show_labels)
 
 
+def _point_shader(kind, dot_size):
+    """A points shader that works on Blender 4.2 to 5.0.
+
+    Newer Blenders have dedicated ``POINT_*_COLOR`` shaders with a ``size`` uniform (point size state
+    is not honoured by every GPU backend); 4.2 has only ``FLAT_COLOR`` / ``UNIFORM_COLOR`` with
+    ``gpu.state.point_size_set``.
+    """
+    import gpu
+    try:
+        sh = gpu.shader.from_builtin(f"POINT_{kind}_COLOR")
+    except ValueError:
+        sh = gpu.shader.from_builtin(f"{kind}_COLOR")
+    else:
+        try:
+            sh.uniform_float("size", dot_size)
+        except ValueError:
+            pass
+    gpu.state.point_size_set(dot_size)
+    return sh
+
+
 def draw_geometry(geom, dot_size=DOT_SIZE):
     """Draw a :func:`build_geometry` result with the gpu module (any bound framebuffer)."""
     import gpu
@@ -135,14 +156,12 @@ def draw_geometry(geom, dot_size=DOT_SIZE):
         batch_for_shader(sh, "LINES", {"pos": [(x, y, 0) for x, y in geom["lines"]],
                                        "color": geom["line_colors"]}).draw(sh)
     if geom["points"]:
-        sh = gpu.shader.from_builtin("POINT_FLAT_COLOR")
-        gpu.state.point_size_set(dot_size)
+        sh = _point_shader("FLAT", dot_size)
         batch_for_shader(sh, "POINTS", {"pos": [(x, y, 0) for x, y in geom["points"]],
                                         "color": geom["point_colors"]}).draw(sh)
         if geom.get("active") is not None:
-            sh = gpu.shader.from_builtin("POINT_UNIFORM_COLOR")
+            sh = _point_shader("UNIFORM", dot_size * 1.8)
             sh.uniform_float("color", ACTIVE)
-            gpu.state.point_size_set(dot_size * 1.8)
             batch_for_shader(sh, "POINTS", {"pos": [(*geom["active"], 0)]}).draw(sh)
     if geom["labels"]:
         import blf
