@@ -171,7 +171,9 @@ def _build_problem(obs: Observation, o, warnings):
                       log_bounds=log_bounds, limits=limits, ratios=ratios, forced=dict(obs.depth),
                       parallel=tuple(obs.parallel),
                       proportion_mean=prior_mu, proportion_whiten=prior_W,
-                      proportion_weight=o["proportion_prior"] if method == "paper" else 0.0)
+                      proportion_weight=o["proportion_prior"] if method == "paper" else 0.0,
+                      # the baselines stay the paper's objective: no pose-prior pull
+                      pose_prior_fit=so.POSE_PRIOR_FIT if method == "paper" else 0.0)
     return prob, cover, stats, cadre
 
 

@@ -187,6 +187,8 @@ class Problem:
     proportion_mean: np.ndarray = None
     proportion_whiten: np.ndarray = None
     proportion_weight: float = 0.0
+    #: Pixels per standard deviation of the pose prior's pull in Step 4 (0: off).
+    pose_prior_fit: float = 0.0
     length_weight: float = 200.0
 
     def __post_init__(self):
@@ -930,7 +932,7 @@ def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter
     # A weak pull toward the angles of real movement: it settles what no click observes (wrist
     # pronation, the foot's roll, a straight limb's twist) at natural values instead of zero.
     pp = _pose_prior()
-    prior = None if pp is None or POSE_PRIOR_FIT <= 0 else (POSE_PRIOR_FIT / pp[1], pp[0])
+    prior = None if pp is None or prob.pose_prior_fit <= 0 else (prob.pose_prior_fit / pp[1], pp[0])
 
     def fun(Z, lanes, free):
         return residuals(prob, Z, R_ref[lanes], signs=None if signs is None else (ii, jj, sg[lanes]), free=free,
