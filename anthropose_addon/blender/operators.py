@@ -102,6 +102,17 @@ class ANTHROPOSE_OT_import_landmarks(bpy.types.Operator, ImportHelper):
         return {"FINISHED"}
 
 
+def _write_json(op, data):
+    """Write ``data`` to the operator's file path; a report instead of a traceback when it cannot."""
+    try:
+        with open(bpy.path.abspath(op.filepath), "w", encoding="utf-8") as f:
+            json.dump(data, f, indent=1)
+    except OSError as e:
+        op.report({"ERROR"}, f"Cannot write '{op.filepath}' ({e.strerror}); choose another folder")
+        return {"CANCELLED"}
+    return {"FINISHED"}
+
+
 class ANTHROPOSE_OT_export_landmarks(bpy.types.Operator, ExportHelper):
     """Export the landmarks and marks as an observation file (anthropose.observation/1)"""
     bl_idname = "anthropose.export_landmarks"
@@ -110,14 +121,7 @@ class ANTHROPOSE_OT_export_landmarks(bpy.types.Operator, ExportHelper):
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
 
     def execute(self, context):
-        obs = state.observation_from_settings(_settings(context))
-        try:
-            with open(bpy.path.abspath(self.filepath), "w", encoding="utf-8") as f:
-                json.dump(obs, f, indent=1)
-        except OSError as e:
-            self.report({"ERROR"}, f"Cannot write '{self.filepath}' ({e.strerror}); choose another folder")
-            return {"CANCELLED"}
-        return {"FINISHED"}
+        return _write_json(self, state.observation_from_settings(_settings(context)))
 
 
 class ANTHROPOSE_OT_export_result(bpy.types.Operator, ExportHelper):
@@ -134,13 +138,7 @@ class ANTHROPOSE_OT_export_result(bpy.types.Operator, ExportHelper):
             return {"CANCELLED"}
         est = dict(est)
         est["selected"] = int(context.scene.anthropose.hypothesis_index)
-        try:
-            with open(bpy.path.abspath(self.filepath), "w", encoding="utf-8") as f:
-                json.dump(est, f, indent=1)
-        except OSError as e:
-            self.report({"ERROR"}, f"Cannot write '{self.filepath}' ({e.strerror}); choose another folder")
-            return {"CANCELLED"}
-        return {"FINISHED"}
+        return _write_json(self, est)
 
 
 class ANTHROPOSE_OT_clear_landmarks(bpy.types.Operator):
