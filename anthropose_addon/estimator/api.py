@@ -261,8 +261,19 @@ def _flip_edges(prob: so.Problem, x, R, seg_id):
     return [edges[k] for k in keep], targets[keep], chain
 
 
+def _depth_sign(h: so.Hypothesis, seg: str, min_deg=1.0) -> int:
+    """+1 if the segment's distal end is nearer the camera, -1 if farther, 0 within min_deg of the image."""
+    k = sk.segment_index(seg)
+    d = h.sites[KIN.distal[k]] - h.sites[KIN.proximal[k]]
+    n = float(np.linalg.norm(d))
+    if n == 0 or abs(d[2]) < math.sin(math.radians(min_deg)) * n:
+        return 0
+    return 1 if d[2] > 0 else -1
+
+
 def _solve(prob, obs, o, s0):
     warm = o["warm_start"]
+    prob_lengths0 = prob.lengths0
     if warm is not None:
         try:
             L = np.array([warm["lengths"][s_] for s_ in sk.SEGMENT_NAMES], dtype=float)
@@ -277,7 +288,12 @@ def _solve(prob, obs, o, s0):
         flip = None
         for seg in obs.depth:
             flip = _flip_edges(prob, x, R, seg)
-        return [so.warm_solve(prob, x, R, flip_chain_edges=flip)]
+        h = so.warm_solve(prob, x, R, flip_chain_edges=flip)
+        if all(_depth_sign(h, seg) == sign for seg, sign in obs.depth.items()):
+            return [h]
+        # The mirrored limb was out of reach from the previous pose: search again from scratch with the
+        # forced signs (slower, but the flip the artist asked for is found whenever the limits allow it).
+        prob = dataclasses.replace(prob, lengths0=prob_lengths0)
     return so.solve(prob, s0, max_hypotheses=o["max_hypotheses"], max_candidates=o["max_candidates"],
                     optimise=o["method"] != "taylor", free_lengths=o["method"] != "taylor",
                     max_iter=o["max_iter"])
