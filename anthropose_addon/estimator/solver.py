@@ -181,7 +181,6 @@ class Problem:
     depth_weight: float = 1.0
     forced_weight: float = 30.0
     limit_weight: float = 200.0
-    length_prior: float = 0.0
     #: Population prior on proportions: mean (13,) and whitening matrix (13, 13) of
     #: log(L_type / stature); weight in pixels per standard deviation (0: off).
     proportion_mean: np.ndarray = None
@@ -274,8 +273,7 @@ def residuals(prob: Problem, X, R_ref, edges=(), targets=None, site_mask=None, p
     the angles, the gauge, covering ratios (hinge), with ``signs = (i, j,
     sign (B, K))`` hinges that keep the depth order of site pairs (a
     hypothesis stays in its own depth-sign basin while it is refined), the
-    population prior on proportions, a pull of the lengths to their
-    initial values.
+    population prior on proportions.
 
     Parameters
     ----------
@@ -430,9 +428,6 @@ def residuals(prob: Problem, X, R_ref, edges=(), targets=None, site_mask=None, p
         if jac:
             drel = np.eye(N_TYPES)[None] - ((c @ KIN.type_matrix.T) / S_[:, None])[:, None, :]   # (B, 13, 13)
             _u_rows(dense_r, dense_J, rs[-1], w * np.einsum("ij,bjk->bik", W, drel), col, nf)
-    # weak pull of the lengths toward their initial estimate (zero when it is right)
-    rs.append(prob.length_prior * u)
-    diag.append((I_U, np.full((B, N_TYPES), prob.length_prior), rs[-1]))
     r_all = np.concatenate(rs, axis=1)
     if not jac:
         return r_all
@@ -556,43 +551,6 @@ def _kabsch(A, B):
 
 def _yaw(deg):
     return rotation_matrix(np.array([[0, 1.0, 0]]), np.array([math.radians(deg)]))[0]
-
-
-def root_seeds(prob: Problem, s, t, max_seeds=12):
-    """Global rotations to start from: Kabsch fits of the rest torso to each
-    choice of depth signs among the clicked torso sites (§4.4 applied to the
-    rigid torso); or, with fewer than three usable torso sites, eight yaws."""
-    rest = sk.rest_sites(prob.lengths0)
-    names = [n for n in TORSO_SEED_SITES if n in prob.sites]
-    xy = _unproject(prob, s, t)
-    pos = {n: xy[prob.sites.index(n)] for n in names}
-    if len(names) >= 3:
-        A = np.array([rest[_SITE[n]] for n in names])
-        Q2 = np.array([pos[n] for n in names])
-        # Not collinear in the image and in the model.
-        if np.linalg.matrix_rank(Q2 - Q2.mean(0), tol=1e-3) >= 2:
-            parent = [None] + [int(np.argmin([np.linalg.norm(A[k] - A[m]) for m in range(k)])) for k in range(1, len(names))]
-            mags = []
-            for k in range(1, len(names)):
-                D = np.linalg.norm(A[k] - A[parent[k]])
-                d = np.linalg.norm(Q2[k] - Q2[parent[k]])
-                mags.append(math.sqrt(max(D * D - d * d, 0.0)))
-            fits = []
-            for signs in itertools.product((1.0, -1.0), repeat=len(names) - 1):
-                z = np.zeros(len(names))
-                for k in range(1, len(names)):
-                    z[k] = z[parent[k]] + signs[k - 1] * mags[k - 1]
-                R, err = _kabsch(A, np.column_stack([Q2, z]))
-                fits.append((err, R))
-            fits.sort(key=lambda f: f[0])
-            seeds = []
-            for err, R in fits:
-                if all(np.linalg.norm(R - S, ord="fro") > 0.15 for S in seeds):
-                    seeds.append(R)
-                if len(seeds) >= max_seeds:
-                    break
-            return seeds
-    return [_yaw(a) for a in (0, 180, 90, -90, 45, -45, 135, -135)][: max(max_seeds, 4) * 2]
 
 
 def torso_hypotheses(prob: Problem, s, t, edges):
@@ -976,16 +934,6 @@ def pose_naturalness(theta):
         return 0.0
     mu, sd = pp
     return float(np.sum(((np.asarray(theta) - mu) / sd) ** 2))
-
-
-def depth_signature(h: Hypothesis, min_sin=0.1):
-    """Signs of the depth of every segment that is far enough from the image plane."""
-    sig = []
-    for k, seg in enumerate(sk.SEGMENTS):
-        d = h.sites[KIN.distal[k]] - h.sites[KIN.proximal[k]]
-        n = np.linalg.norm(d)
-        sig.append(0 if n == 0 or abs(d[2]) < min_sin * n else int(np.sign(d[2])))
-    return np.array(sig)
 
 
 def distinct(hyps, max_hypotheses, rel_cost=1e-6):
