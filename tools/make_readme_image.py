@@ -7,6 +7,10 @@ over the photo.  Left: the photo with the clicks (green: segments marked paralle
 the rig's joints (white) seen through the fitted camera.
 
     .venv/bin/python tools/make_readme_image.py
+    .venv/bin/python tools/make_readme_image.py --photo PHOTO --observation OBS.json -o OUT.png
+
+With ``--photo`` and ``--observation`` any reference photo and its landmarks (``anthropose.observation/1``;
+``estimator.formats.landmarks_from_coco`` turns COCO keypoints into one) go through the same steps.
 """
 
 import json
@@ -33,7 +37,15 @@ def _dots(C, pts, col, r=3):
         C[max(y - r, 0):y + r + 1, max(x - r, 0):x + r + 1, :3] = col
 
 
-def main():
+def main(argv=None):
+    import argparse
+    ap = argparse.ArgumentParser(description="Render the README's picture through the add-on's operators.")
+    ap.add_argument("--photo", help="a reference photo (default: a harness render of a test person)")
+    ap.add_argument("--observation", help="its landmarks, anthropose.observation/1 JSON (with --photo)")
+    ap.add_argument("-o", "--output", default=str(OUT))
+    args = ap.parse_args(argv)
+    if bool(args.photo) != bool(args.observation):
+        ap.error("--photo and --observation go together")
     import bpy
     import anthropose_addon
     from anthropose_addon.blender import rig
@@ -44,23 +56,26 @@ def main():
 
     build = REPO / "build"
     build.mkdir(exist_ok=True)
-    cfg = load_config(REPO / "render_configs/default.toml")
-    ctx = Context(cfg)
-    W, H = cfg["camera"]["image"]
-    t = make_trial(cfg, TRIAL, ctx)
-    # the "photo": the harness's render of the true subject
-    S.reset_scene()
-    _, _, scene = S.build_scene(truth_hypothesis(t, ctx), t["stature_mm"] / 1000.0, W, H, body_mesh=True)
-    scene.render.engine = "BLENDER_WORKBENCH"
-    scene.render.resolution_percentage = 100
-    photo = build / "readme_photo.png"
-    scene.render.filepath = str(photo)
-    bpy.ops.render.render(write_still=True)
+    if args.photo:
+        photo, obs = Path(args.photo), json.loads(Path(args.observation).read_text())
+    else:
+        cfg = load_config(REPO / "render_configs/default.toml")
+        ctx = Context(cfg)
+        W, H = cfg["camera"]["image"]
+        t = make_trial(cfg, TRIAL, ctx)
+        # the "photo": the harness's render of the true subject
+        S.reset_scene()
+        _, _, scene = S.build_scene(truth_hypothesis(t, ctx), t["stature_mm"] / 1000.0, W, H, body_mesh=True)
+        scene.render.engine = "BLENDER_WORKBENCH"
+        scene.render.resolution_percentage = 100
+        photo = build / "readme_photo.png"
+        scene.render.filepath = str(photo)
+        bpy.ops.render.render(write_still=True)
+        obs = t["observation"]
 
     # the artist's workflow, through the operators
     anthropose_addon.register()
     bpy.ops.wm.read_homefile(use_empty=True)
-    obs = t["observation"]
     obs_path = build / "readme_observation.json"
     obs_path.write_text(json.dumps(obs))
     bpy.ops.anthropose.load_photo(filepath=str(photo))
@@ -101,11 +116,12 @@ def main():
     C = np.concatenate([clicks, gap, result], axis=1)
     img = bpy.data.images.new("readme", C.shape[1], C.shape[0])
     img.pixels.foreach_set(C.ravel())
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    img.filepath_raw = str(OUT)
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    img.filepath_raw = str(out)
     img.file_format = "PNG"
     img.save()
-    print(f"wrote {OUT}; best RMS {json.loads(s.estimate_json)['hypotheses'][0]['rms_px']:.2f} px")
+    print(f"wrote {out}; best RMS {json.loads(s.estimate_json)['hypotheses'][0]['rms_px']:.2f} px")
 
 
 if __name__ == "__main__":
