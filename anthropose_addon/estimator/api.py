@@ -62,7 +62,7 @@ METHODS = ("paper", "unconstrained", "taylor")
 MIN_SITES = 3
 
 _DEFAULTS = dict(method="paper", max_hypotheses=8, length_sigmas=2.0, ratio_sigmas=2.0,
-                 max_candidates=12, max_iter=40, warm_start=None, limit_margin_deg=0.0,
+                 max_candidates=8, max_iter=40, warm_start=None, limit_margin_deg=0.0,
                  proportion_prior=1.0)
 
 
