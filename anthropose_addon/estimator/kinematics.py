@@ -18,7 +18,7 @@ import numpy as np
 
 from . import skeleton as sk
 
-__all__ = ["forward", "segment_frames", "Kinematics", "KINEMATICS", "rotation_matrix"]
+__all__ = ["forward", "segment_frames", "Kinematics", "KINEMATICS", "rotation_matrix", "cross"]
 
 N_SITES = len(sk.SITES)
 N_SEG = len(sk.SEGMENTS)
@@ -179,19 +179,54 @@ class Kinematics:
         pivots = P[:, self.proximal[self.dof_segment]]
         return P, R, axes, pivots
 
-    def angle_jacobian(self, P, axes, pivots):
-        """dP/dθ, shape (..., 41, 25, 3): ``w_k x (p - c_k)`` for downstream sites."""
-        J = np.cross(axes[..., :, None, :], P[..., None, :, :] - pivots[..., :, None, :])
-        J *= self.dof_moved[:, :, None]
+    def angle_jacobian(self, P, axes, pivots, dofs=None, sites=None):
+        """dP/dθ: ``w_k x (p - c_k)`` for downstream sites, zero elsewhere.
+
+        Parameters
+        ----------
+        P : ndarray, shape (B, 25, 3)
+        axes, pivots : ndarray, shape (B, 41, 3)
+        dofs, sites : ndarray of int, optional
+            Only these DOFs (default all 41) and sites (default all 25).
+
+        Returns
+        -------
+        ndarray, shape (B, len(dofs), len(sites), 3)
+        """
+        k = np.arange(N_DOF) if dofs is None else np.asarray(dofs)
+        S = np.arange(N_SITES) if sites is None else np.asarray(sites)
+        J = cross(axes[:, k, None, :], P[:, None, S] - pivots[:, k, None, :])
+        J *= self.dof_moved[np.ix_(k, S)][None, :, :, None]
         return J
 
-    def log_length_jacobian(self, lengths, R):
-        """dP/d(log L_type), shape (..., 13, 25, 3), left/right sharing a type."""
-        vec = np.asarray(lengths)[..., :, None] * np.matmul(R, self.rest[:, :, None])[..., 0]   # (..., 22, 3)
-        Jseg = self.length_moved[:, :, None] * vec[..., :, None, :]                              # (..., 22, 25, 3)
-        shp = Jseg.shape
-        out = np.matmul(self.type_matrix, Jseg.reshape(shp[:-3] + (N_SEG, N_SITES * 3)))
-        return out.reshape(shp[:-3] + (self.n_types, N_SITES, 3))
+    def log_length_jacobian(self, lengths, R, types=None, sites=None):
+        """dP/d(log L_type), left and right sharing a type.
+
+        Parameters
+        ----------
+        lengths : ndarray, shape (B, 22)
+        R : ndarray, shape (B, 22, 3, 3)
+        types, sites : ndarray of int, optional
+            Only these length types (default all 13) and sites (default all 25).
+
+        Returns
+        -------
+        ndarray, shape (B, len(types), len(sites), 3)
+        """
+        t = np.arange(self.n_types) if types is None else np.asarray(types)
+        S = np.arange(N_SITES) if sites is None else np.asarray(sites)
+        vec = np.asarray(lengths)[:, :, None] * np.matmul(R, self.rest[:, :, None])[..., 0]   # (B, 22, 3)
+        Jseg = self.length_moved[:, S][None, :, :, None] * vec[:, :, None, :]                  # (B, 22, |S|, 3)
+        return np.einsum("ts,bsij->btij", self.type_matrix[t], Jseg)
+
+
+def cross(a, b):
+    """Cross product of broadcast 3-vectors (np.cross is generic and several times slower here)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 KINEMATICS = Kinematics()

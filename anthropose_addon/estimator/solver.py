@@ -65,7 +65,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import skeleton as sk
-from .kinematics import KINEMATICS as KIN, rotation_matrix
+from .kinematics import KINEMATICS as KIN, cross, rotation_matrix
 
 __all__ = ["Problem", "Hypothesis", "solve", "N_PARAMS"]
 
@@ -228,15 +228,6 @@ def _pose(prob: Problem, X, R_ref):
     return L, P, R, R0, None
 
 
-def _cross(a, b):
-    """Cross product of broadcast 3-vectors (np.cross is generic and several times slower here)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
-
-
 def _site_jacobian(L, P, R, root_axes, axes, pivots, q, S):
     """d(sites S)/d(pose parameters q), shape (B, len(q), len(S), 3).
 
@@ -245,20 +236,15 @@ def _site_jacobian(L, P, R, root_axes, axes, pivots, q, S):
     """
     B = P.shape[0]
     G = np.zeros((B, len(q), len(S), 3))
-    PS = P[:, S]
     qr = np.flatnonzero(q < 3)
     if qr.size:
-        G[:, qr] = _cross(root_axes[:, q[qr], None, :], PS[:, None])
+        G[:, qr] = cross(root_axes[:, q[qr], None, :], P[:, None, S])
     qa = np.flatnonzero((q >= 3) & (q < 3 + N_DOF))
     if qa.size:
-        k = q[qa] - 3
-        G[:, qa] = _cross(axes[:, k, None, :], PS[:, None] - pivots[:, k, None, :]) * KIN.dof_moved[k][:, S][None, :, :, None]
+        G[:, qa] = KIN.angle_jacobian(P, axes, pivots, dofs=q[qa] - 3, sites=S)
     ql = np.flatnonzero(q >= 3 + N_DOF)
     if ql.size:
-        t = q[ql] - 3 - N_DOF
-        vec = L[:, :, None] * np.matmul(R, KIN.rest[:, :, None])[..., 0]            # (B, 22, 3)
-        Jseg = KIN.length_moved[:, S][None, :, :, None] * vec[:, :, None, :]         # (B, 22, |S|, 3)
-        G[:, ql] = np.einsum("ts,bsij->btij", KIN.type_matrix[t], Jseg)
+        G[:, ql] = KIN.log_length_jacobian(L, R, types=q[ql] - 3 - N_DOF, sites=S)
     return G
 
 
