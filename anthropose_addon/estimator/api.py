@@ -190,9 +190,8 @@ def _check_geometry(obs: Observation, warnings):
     if sv[1] < 1e-3 * sv[0]:
         warnings.append("all clicked sites lie on one line: the rotation about that line cannot be known; "
                         "click sites off that line (e.g. both shoulders and both hips)")
-    # A left/right swap that makes the body impossible shows as crossed pairs.
-    for a, b in (("ls", "rs"), ("lh", "rh")):
-        pass  # handled by the fit: the cost tells; a warning is added after solving
+    # A left/right swap that makes the body impossible is not checked here: the fit's reprojection
+    # error tells, and estimate() warns when it is large.
 
 
 def _hypothesis_dict(h: so.Hypothesis, rank: int, stats) -> dict:

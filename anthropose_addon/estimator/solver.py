@@ -680,7 +680,6 @@ class Candidates:
     X: np.ndarray          # (M, N_PARAMS)
     R_ref: np.ndarray      # (M, 3, 3)
     score: np.ndarray      # (M,) initial-pose stage cost
-    signs: list            # per candidate: (seed, option of each limb)
     lanes: dict = None     # the initial-pose batch, for diagnostics
 
 
@@ -801,7 +800,6 @@ def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=
     Xc = np.empty((len(cands), N_PARAMS))
     Rc = np.empty((len(cands), 3, 3))
     score = np.empty(len(cands))
-    signs = []
     for m, (total, si, combo) in enumerate(cands):
         x = XA[si].copy()
         for c, (_, b, _) in enumerate(combo, start=1):
@@ -809,8 +807,7 @@ def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=
         Xc[m] = x
         Rc[m] = RA[si]
         score[m] = total
-        signs.append((si,) + tuple(o[2] for o in combo))
-    return Candidates(Xc, Rc, score, signs, lanes=dict(X=XB, R_ref=RB, targets=targets, edges=edges,
+    return Candidates(Xc, Rc, score, lanes=dict(X=XB, R_ref=RB, targets=targets, edges=edges,
                                                         chain_cost=chain_cost, lane_option=lane_option,
                                                         XA=XA, costA=costA))
 
@@ -922,7 +919,7 @@ def pose_naturalness(theta):
     return float(np.sum(((np.asarray(theta) - mu) / sd) ** 2))
 
 
-def distinct(hyps, max_hypotheses, rel_cost=1e-6):
+def distinct(hyps, max_hypotheses):
     """Best first, dropping near-duplicates (same pose within 1 % of stature).
 
     Exact or nearly exact clicks let many depth choices fit equally well
