@@ -158,6 +158,14 @@ class ANTHROPOSE_OT_clear_landmarks(bpy.types.Operator):
         return {"FINISHED"}
 
 
+def _segment_settings(context, segment):
+    """The per-segment settings of ``segment``; UserError naming the valid ids when it is unknown."""
+    sg = props.segment(_settings(context), segment)
+    if sg is None:
+        raise UserError(f"unknown segment '{segment}' (one of {', '.join(skeleton.SEGMENT_NAMES)})")
+    return sg
+
+
 class ANTHROPOSE_OT_toggle_parallel(bpy.types.Operator):
     """Mark or unmark a segment as lying parallel to the image plane"""
     bl_idname = "anthropose.toggle_parallel"
@@ -166,9 +174,10 @@ class ANTHROPOSE_OT_toggle_parallel(bpy.types.Operator):
     segment: StringProperty(name="Segment")
 
     def execute(self, context):
-        sg = props.segment(_settings(context), self.segment)
-        if sg is None:
-            self.report({"ERROR"}, f"Unknown segment '{self.segment}' (one of {', '.join(skeleton.SEGMENT_NAMES)})")
+        try:
+            sg = _segment_settings(context, self.segment)
+        except UserError as e:
+            self.report({"ERROR"}, f"{self.bl_label} failed: {e}")
             return {"CANCELLED"}
         sg.parallel = not sg.parallel
         return {"FINISHED"}
@@ -293,9 +302,7 @@ class ANTHROPOSE_OT_flip_segment(_EstimateBase, bpy.types.Operator):
 
     def prepare(self, context):
         settings = _settings(context)
-        sg = props.segment(settings, self.segment)
-        if sg is None:
-            raise UserError(f"unknown segment '{self.segment}' (one of {', '.join(skeleton.SEGMENT_NAMES)})")
+        sg = _segment_settings(context, self.segment)
         hyp = state.current_hypothesis(settings)
         if hyp is None:
             raise UserError("no estimate yet: run Estimate first, then flip")
