@@ -1,0 +1,159 @@
+"""The scaled orthographic camera of §3.3, and the similarity alignment of two point sets.
+
+One definition, used by the solver, the add-on's camera and the evaluation harness.
+
+Convention
+    Camera-frame points (x right, y up, z toward the camera, stature units)
+    project onto pixels (u right, v down, origin top-left) as
+
+    .. math::  u = t_x + s\\,x, \\qquad v = t_y - s\\,y
+
+    (Proposition 3.1 of the paper: a segment parallel to the image plane has
+    image length ``s L``).  Depth ``z`` is invisible to the camera.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ScaledOrthographic", "kabsch", "similarity_align", "SimilarityTransform"]
+
+
+@dataclass(frozen=True)
+class ScaledOrthographic:
+    """Scaled orthographic projection ``u = tx + s x, v = ty - s y``.
+
+    Parameters
+    ----------
+    scale : float or ndarray, shape (B,)
+        Pixels per model unit ``s`` (one per camera of a batch).
+    translation : array_like, shape (2,) or (B, 2)
+        Pixel ``(tx, ty)`` of the camera-frame origin.
+    """
+
+    scale: np.ndarray
+    translation: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "scale", np.asarray(self.scale, float))
+        object.__setattr__(self, "translation", np.asarray(self.translation, float))
+
+    def _st(self, ndim):
+        """Scale and translation shaped to broadcast against points of ``ndim`` dimensions (..., n, k)."""
+        s = self.scale.reshape(self.scale.shape + (1,) * (ndim - 1 - self.scale.ndim))
+        t = self.translation.reshape(self.translation.shape[:-1] + (1,) * (ndim - self.translation.ndim) + (2,))
+        return s, t
+
+    def project(self, P):
+        """Pixels of camera-frame points.
+
+        Parameters
+        ----------
+        P : ndarray, shape (..., n, 3) or (..., n, 2)
+            Points; a batch camera (scale of shape (B,)) takes ``P`` of shape (B, n, 3).
+
+        Returns
+        -------
+        uv : ndarray, shape (..., n, 2)
+        """
+        P = np.asarray(P, float)
+        s, t = self._st(P.ndim)
+        s = s[..., None]
+        return t + s * (P[..., :2] * np.array([1.0, -1.0]))
+
+    def unproject(self, uv, z=None):
+        """Camera-frame points that project onto ``uv``: (x, y), or (x, y, z) when depths ``z`` are given.
+
+        Parameters
+        ----------
+        uv : ndarray, shape (..., n, 2)
+        z : ndarray, shape (..., n), optional
+
+        Returns
+        -------
+        P : ndarray, shape (..., n, 2) or (..., n, 3)
+        """
+        uv = np.asarray(uv, float)
+        s, t = self._st(uv.ndim)
+        xy = (uv - t) / s[..., None] * np.array([1.0, -1.0])
+        if z is None:
+            return xy
+        return np.concatenate([xy, np.broadcast_to(np.asarray(z, float), xy.shape[:-1])[..., None]], axis=-1)
+
+    def scale_jacobian(self, P):
+        """d uv / d log s at ``P`` (..., n, 3): ``s (x, -y)``."""
+        P = np.asarray(P, float)
+        s, _ = self._st(P.ndim)
+        return s[..., None] * (P[..., :2] * np.array([1.0, -1.0]))
+
+    @classmethod
+    def fit(cls, P, uv, weights=None):
+        """Least-squares scale and translation mapping points ``P`` (n, 3) onto pixels ``uv`` (n, 2).
+
+        The model is linear in ``(s, tx, ty)``: centred, ``s = sum(p . q) / sum(p . p)`` with
+        ``q = (u - ū, -(v - v̄))``; ``s`` is floored at a tiny positive value for degenerate input.
+        """
+        P = np.asarray(P, float)[:, :2] * np.array([1.0, -1.0])
+        uv = np.asarray(uv, float)
+        w = np.ones(len(P)) if weights is None else np.asarray(weights, float)
+        w = w / w.sum()
+        pm, qm = w @ P, w @ uv
+        p0, q0 = P - pm, uv - qm
+        den = float(w @ (p0 * p0).sum(axis=1))
+        s = max(float(w @ (p0 * q0).sum(axis=1)) / den, 1e-12) if den > 0 else 1.0
+        return cls(s, qm - s * pm)
+
+
+def kabsch(A, B, weights=None):
+    """Rotation ``R`` minimising ``sum_i w_i |R a_i - b_i|^2`` over the centred rows of ``A`` and ``B``.
+
+    Parameters
+    ----------
+    A, B : ndarray, shape (n, 3)
+        Corresponding points (rows); both are centred on their (weighted) means first.
+    weights : ndarray, shape (n,), optional
+
+    Returns
+    -------
+    R : ndarray, shape (3, 3)
+        A proper rotation (det +1; Kabsch 1976 with the reflection fix).
+    residual : float
+        ``sum_i w_i |R a_i - b_i|^2`` at the optimum.
+    """
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    w = np.ones(len(A)) if weights is None else np.asarray(weights, float)
+    a = A - (w @ A) / w.sum()
+    b = B - (w @ B) / w.sum()
+    U, _, Vt = np.linalg.svd((b * w[:, None]).T @ a)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    R = U @ D @ Vt
+    return R, float(w @ np.sum((a @ R.T - b) ** 2, axis=1))
+
+
+@dataclass(frozen=True)
+class SimilarityTransform:
+    """``y = scale * R x + t`` (Umeyama 1991)."""
+
+    scale: float
+    rotation: np.ndarray
+    translation: np.ndarray
+
+    def __call__(self, X):
+        return self.scale * np.asarray(X, float) @ self.rotation.T + self.translation
+
+
+def similarity_align(X, Y, with_scale=True) -> SimilarityTransform:
+    """Best similarity transform (no reflection) taking the rows of ``X`` onto those of ``Y`` (n, 3).
+
+    Umeyama 1991: ``R`` by :func:`kabsch`, ``scale = tr(S D) / |X - x̄|^2``.  Used to compare a
+    reconstruction with the truth, where the absolute scale and orientation are unknowable.
+    """
+    X, Y = np.asarray(X, float), np.asarray(Y, float)
+    mx, my = X.mean(0), Y.mean(0)
+    X0, Y0 = X - mx, Y - my
+    R, _ = kabsch(X0, Y0)
+    nx = float((X0 ** 2).sum())
+    scale = float(np.sum((X0 @ R.T) * Y0) / nx) if (with_scale and nx > 0) else 1.0
+    return SimilarityTransform(scale, R, my - scale * mx @ R.T)
