@@ -1,7 +1,10 @@
 """``estimate()``: Algorithm 2 of the paper from a JSON-shaped observation.
 
 Step 1 (the clicks) comes in the observation; Step 2 is
-:func:`.anthropometry.initial_lengths`; Steps 3-4 are :mod:`.solver`.
+:func:`.anthropometry.initial_lengths`, used by ``_build_problem``; Step 3 is
+:mod:`.step3_initial_poses` and Step 4 :mod:`.step4_minimise`, run in order by :func:`.solver.solve`
+(or :func:`.step4_minimise.warm_solve` from a previous hypothesis).  Nothing here reads the
+parameter vector.
 """
 
 from __future__ import annotations
@@ -16,10 +19,12 @@ import numpy as np
 from . import anthropometry as an
 from . import skeleton as sk
 from . import solver as so
+from . import step4_minimise as s4
 from .errors import AnthroposeError, ObservationError
 from .fileio import first_non_finite
 from .formats import ESTIMATE_FORMAT, Observation, parse_observation, projected_length
 from .kinematics import KINEMATICS as KIN
+from .layout import FIRST_OF_TYPE
 from .limits import joint_limits
 
 __all__ = ["estimate", "check_options", "METHODS", "MIN_SITES"]
@@ -92,7 +97,7 @@ def _proportion_prior(pop, n_samples=20000, seed=0):
     cov = np.asarray(pop.cov, float) + np.diag(an.definition_sd(pop) ** 2)
     L = rng.multivariate_normal(np.asarray(pop.mean, float), cov, n_samples)
     L = L[(L > 0).all(axis=1)]
-    first = so.FIRST_OF_TYPE
+    first = FIRST_OF_TYPE
     rel = np.log(L[:, first]) - np.log(sk.model_stature(L))[:, None]
     mu = rel.mean(axis=0)
     lam, V = np.linalg.eigh(np.cov(rel, rowvar=False))
@@ -257,68 +262,10 @@ def _hypothesis_dict(h: so.Hypothesis, rank: int, stats) -> dict:
     return out
 
 
-def _warm_vector(prob: so.Problem, hyp: dict):
-    """Parameter vector and reference rotation of a previous hypothesis (checked: shapes, finiteness, ranges)."""
-    bad = "warm_start is not a hypothesis of an anthropose.estimate/1"
-    try:
-        cam = hyp["camera"]
-        R = np.array(cam["rotation"], dtype=float)
-        s = cam["scale"]
-        t = np.array(cam["translation"], dtype=float)
-        ang = [np.asarray(hyp["angles"][j.id], dtype=float) for j in sk.JOINTS]
-        L = np.array([hyp["lengths"][s_] for s_ in sk.SEGMENT_NAMES], dtype=float)
-    except (KeyError, TypeError, ValueError, OverflowError) as exc:
-        raise AnthroposeError(f"{bad}: {type(exc).__name__} {exc} (pass a hypothesis of an earlier estimate)") from None
-    for j, a in zip(sk.JOINTS, ang):
-        if a.shape != (len(j.dofs),):
-            raise AnthroposeError(f"{bad}: angles of {j.id} must be {len(j.dofs)} numbers (degrees)")
-    ang = np.radians(np.concatenate(ang))
-    if isinstance(s, bool) or not isinstance(s, (int, float)):
-        raise AnthroposeError(f"{bad}: camera scale must be a number")
-    s = float(s)
-    if R.shape != (3, 3) or t.shape != (2,):
-        raise AnthroposeError(f"{bad}: camera rotation must be 3x3 and translation 2 numbers")
-    if not all(np.all(np.isfinite(v)) for v in (R, t, ang, L)) or not (math.isfinite(s) and 0 < s < 1e12):
-        raise AnthroposeError(f"{bad}: its camera, angles or lengths hold non-finite or non-positive numbers")
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
-        raise AnthroposeError(f"{bad}: camera rotation is not a rotation matrix")
-    if np.any(np.abs(t) > 1e7) or not np.all(L > 0):
-        raise AnthroposeError(f"{bad}: camera translation out of range or lengths not positive")
-    x = np.zeros(so.N_PARAMS)
-    x[so.I_LOGS] = math.log(s)
-    x[so.I_TX], x[so.I_TY] = t
-    x[so.I_THETA] = np.clip(ang, prob.limits[:, 0], prob.limits[:, 1])
-    x[so.I_U] = np.log(_type_values(L) / _type_values(prob.lengths0))
-    return x, R
-
-
 def _flip_edges(prob: so.Problem, x, R, seg_id):
-    """Depth targets that keep every segment of a chain as it is but the flipped one."""
-    s = math.exp(x[so.I_LOGS])
-    edges = so.make_edges(prob, s)
-    L, P, *_ = so._pose(prob, x[None], R[None])
-    chain = None
-    targets = np.zeros(len(edges))
-    for k, e in enumerate(edges):
-        cur = P[0, e.j, 2] - P[0, e.i, 2]
-        targets[k] = math.copysign(e.dz, cur)
-        if e.body == seg_id:
-            chain = e.chain
-            targets[k] = prob.forced.get(seg_id, -np.sign(cur) or 1.0) * e.dz
-    if chain is None:
-        return None
-    keep = [k for k, e in enumerate(edges) if e.chain == chain]
-    return [edges[k] for k in keep], targets[keep], chain
-
-
-def _depth_sign(h: so.Hypothesis, seg: str, min_deg=1.0) -> int:
-    """+1 if the segment's distal end is nearer the camera, -1 if farther, 0 within min_deg of the image."""
-    k = sk.segment_index(seg)
-    d = h.sites[KIN.distal[k]] - h.sites[KIN.proximal[k]]
-    n = float(np.linalg.norm(d))
-    if n == 0 or abs(d[2]) < math.sin(math.radians(min_deg)) * n:
-        return 0
-    return 1 if d[2] > 0 else -1
+    """Depth targets that keep every segment of a chain as it is but the flipped one (Step 4's
+    :func:`.step4_minimise.flip_edges`)."""
+    return s4.flip_edges(prob, x, R, seg_id)
 
 
 def _solve(prob, obs, o, s0):
@@ -334,12 +281,12 @@ def _solve(prob, obs, o, s0):
         # Re-solve around the previous body: its lengths become the reference (the bounds, bands and
         # prior are absolute, so nothing else changes).
         prob = dataclasses.replace(prob, lengths0=L)
-        x, R = _warm_vector(prob, warm)
+        x, R = s4.warm_vector(prob, warm)
         flip = None
         for seg in obs.depth:
             flip = _flip_edges(prob, x, R, seg)
         h = so.warm_solve(prob, x, R, flip_chain_edges=flip)
-        if all(_depth_sign(h, seg) == sign for seg, sign in obs.depth.items()):
+        if all(h.depth_sign(seg) == sign for seg, sign in obs.depth.items()):
             return [h]
         # The mirrored limb was out of reach from the previous pose: search again from scratch with the
         # forced signs (slower, but the flip the artist asked for is found whenever the limits allow it).

@@ -144,9 +144,7 @@ def parallel_ends(seg: str) -> tuple[str, ...]:
         return ("wt", "lh", "rh")
     if seg in ("LHP", "RHP"):
         return ("lh", "rh")
-    s = sk.segment(seg)
-    prox = "sp" if s.proximal in ("lc", "rc") else s.proximal
-    return (prox, s.distal)
+    return sk.segment_sites(seg)
 
 
 def projected_length(landmarks, seg: str) -> float:

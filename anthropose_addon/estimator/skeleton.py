@@ -70,7 +70,8 @@ import numpy as np
 
 __all__ = [
     "PAPER_SITES", "SITES", "SITE_DESCRIPTIONS", "SITE_DEFINITIONS", "SEGMENTS", "SEGMENT_NAMES", "JOINTS", "DOFS",
-    "SYMMETRIC_PAIRS", "LENGTH_TYPES", "Segment", "Joint", "Dof",
+    "SYMMETRIC_PAIRS", "LENGTH_TYPES", "Segment", "Joint", "Dof", "CHAINS", "RIGID_BODIES", "RigidBody",
+    "site_chain", "joint_chain", "segment_sites",
     "site_index", "segment_index", "segment_of_site", "REST_DIRECTION",
     "rest_sites", "model_stature", "mirror_name", "PART_NAMES", "segment_side", "segment_part", "segment_label",
 ]
@@ -152,7 +153,9 @@ class Segment:
 
     ``joint`` is the Table 2 joint that rotates this segment relative to
     ``parent`` (None for segments rigidly attached to their parent, and for
-    the root segment ``LT``).
+    the root segment ``LT``).  ``chain`` is the limb it belongs to
+    (:data:`CHAINS`): once the torso is placed, the limbs' poses do not
+    interact (the tree of §3.2), which is what Step 3 (§4.4) relies on.
     """
 
     id: str
@@ -161,32 +164,37 @@ class Segment:
     distal: str
     parent: str | None
     joint: str | None
+    chain: str
+
+
+#: The limbs ("chains") of the tree, torso first: every segment belongs to one (:attr:`Segment.chain`).
+CHAINS: tuple[str, ...] = ("torso", "head", "left arm", "right arm", "left leg", "right leg")
 
 
 # Topological order: every parent precedes its children.
 SEGMENTS: tuple[Segment, ...] = (
-    Segment("LT", "Lower torso", "wt", "pv", None, None),
-    Segment("LHP", "Left hip", "pv", "lh", "LT", None),
-    Segment("RHP", "Right hip", "pv", "rh", "LT", None),
-    Segment("UT", "Upper torso", "wt", "sp", "LT", "wt"),
-    Segment("NK", "Neck", "sp", "at", "UT", "sp"),
-    Segment("HD", "Head", "at", "vx", "NK", "at"),
-    Segment("LY", "Left eye", "at", "ly", "HD", None),
-    Segment("RY", "Right eye", "at", "ry", "HD", None),
-    Segment("LC", "Left clavicle", "lc", "ls", "UT", "lc"),
-    Segment("RC", "Right clavicle", "rc", "rs", "UT", "rc"),
-    Segment("LUA", "Left upper arm", "ls", "le", "LC", "ls"),
-    Segment("RUA", "Right upper arm", "rs", "re", "RC", "rs"),
-    Segment("LLA", "Left lower arm", "le", "lw", "LUA", "le"),
-    Segment("RLA", "Right lower arm", "re", "rw", "RUA", "re"),
-    Segment("LHD", "Left hand", "lw", "lhd", "LLA", "lw"),
-    Segment("RHD", "Right hand", "rw", "rhd", "RLA", "rw"),
-    Segment("LUL", "Left upper leg", "lh", "lk", "LHP", "lh"),
-    Segment("RUL", "Right upper leg", "rh", "rk", "RHP", "rh"),
-    Segment("LLL", "Left lower leg", "lk", "la", "LUL", "lk"),
-    Segment("RLL", "Right lower leg", "rk", "ra", "RUL", "rk"),
-    Segment("LF", "Left foot", "la", "lf", "LLL", "la"),
-    Segment("RF", "Right foot", "ra", "rf", "RLL", "ra"),
+    Segment("LT", "Lower torso", "wt", "pv", None, None, "torso"),
+    Segment("LHP", "Left hip", "pv", "lh", "LT", None, "torso"),
+    Segment("RHP", "Right hip", "pv", "rh", "LT", None, "torso"),
+    Segment("UT", "Upper torso", "wt", "sp", "LT", "wt", "torso"),
+    Segment("NK", "Neck", "sp", "at", "UT", "sp", "head"),
+    Segment("HD", "Head", "at", "vx", "NK", "at", "head"),
+    Segment("LY", "Left eye", "at", "ly", "HD", None, "head"),
+    Segment("RY", "Right eye", "at", "ry", "HD", None, "head"),
+    Segment("LC", "Left clavicle", "lc", "ls", "UT", "lc", "torso"),
+    Segment("RC", "Right clavicle", "rc", "rs", "UT", "rc", "torso"),
+    Segment("LUA", "Left upper arm", "ls", "le", "LC", "ls", "left arm"),
+    Segment("RUA", "Right upper arm", "rs", "re", "RC", "rs", "right arm"),
+    Segment("LLA", "Left lower arm", "le", "lw", "LUA", "le", "left arm"),
+    Segment("RLA", "Right lower arm", "re", "rw", "RUA", "re", "right arm"),
+    Segment("LHD", "Left hand", "lw", "lhd", "LLA", "lw", "left arm"),
+    Segment("RHD", "Right hand", "rw", "rhd", "RLA", "rw", "right arm"),
+    Segment("LUL", "Left upper leg", "lh", "lk", "LHP", "lh", "left leg"),
+    Segment("RUL", "Right upper leg", "rh", "rk", "RHP", "rh", "right leg"),
+    Segment("LLL", "Left lower leg", "lk", "la", "LUL", "lk", "left leg"),
+    Segment("RLL", "Right lower leg", "rk", "ra", "RUL", "rk", "right leg"),
+    Segment("LF", "Left foot", "la", "lf", "LLL", "la", "left leg"),
+    Segment("RF", "Right foot", "ra", "rf", "RLL", "ra", "right leg"),
 )
 SEGMENT_NAMES: tuple[str, ...] = tuple(s.id for s in SEGMENTS)
 
@@ -431,6 +439,67 @@ def mirror_name(name: str) -> str:
     if name and name[0] in swap and (name in _SITE_INDEX or name in _SEGMENT_INDEX or name in _JOINT_BY_ID):
         return swap[name[0]] + name[1:]
     return name
+
+
+@dataclass(frozen=True)
+class RigidBody:
+    """Sites that keep their mutual distances whatever the pose: a jointed segment's ends and the ends
+    of the segments rigidly attached to it (``joint`` None), coincident sites mapped to their twin."""
+
+    id: str                  # the jointed (or root) segment
+    sites: tuple[str, ...]   # proximal first, in segment order; never ``pv`` (not clickable)
+    chain: int               # index in :data:`CHAINS`
+
+
+def _rigid_bodies() -> tuple[RigidBody, ...]:
+    """Depth-first over the tree of bodies (a body, then each child body and its subtree, children in
+    :data:`SEGMENTS` order): the order the solver's depth edges and residual rows have always had."""
+    rigid_parent = {s.id: (s.parent if s.joint is None and s.parent is not None else s.id) for s in SEGMENTS}
+    for s in SEGMENTS:   # a rigid child of a rigid child belongs to the same body (parents come first)
+        rigid_parent[s.id] = rigid_parent[rigid_parent[s.id]]
+    members: dict[str, list[str]] = {}
+    for s in SEGMENTS:
+        m = members.setdefault(rigid_parent[s.id], [])
+        for site in (COINCIDENT_SITES.get(s.proximal, s.proximal), s.distal):
+            if site not in m and site != "pv":
+                m.append(site)
+    children: dict[str | None, list[str]] = {}
+    for s in SEGMENTS:
+        if rigid_parent[s.id] == s.id:
+            children.setdefault(None if s.parent is None else rigid_parent[s.parent], []).append(s.id)
+    out: list[RigidBody] = []
+
+    def visit(body):
+        out.append(RigidBody(body, tuple(members[body]), CHAINS.index(_SEGMENT_BY_ID[body].chain)))
+        for c in children.get(body, ()):
+            visit(c)
+
+    for root in children[None]:
+        visit(root)
+    return tuple(out)
+
+
+#: The rigid bodies of the model, depth-first from the lower torso (:class:`RigidBody`).
+RIGID_BODIES: tuple[RigidBody, ...] = _rigid_bodies()
+
+
+def site_chain(site: str) -> int:
+    """Index in :data:`CHAINS` of the limb a site ends: the chain of the segment whose distal end it is
+    (the root ``wt`` and the sites coincident with ``sp`` are the torso's)."""
+    seg = segment_of_site(COINCIDENT_SITES.get(site, site))
+    return CHAINS.index(seg.chain if seg is not None else SEGMENTS[0].chain)
+
+
+def segment_sites(segment_id: str) -> tuple[str, str]:
+    """The clickable sites at a segment's two ends, ``(proximal, distal)``, a coincident proximal site read as
+    its twin (:data:`COINCIDENT_SITES`: the clavicles start at ``sp``)."""
+    s = _SEGMENT_BY_ID[segment_id]
+    return COINCIDENT_SITES.get(s.proximal, s.proximal), s.distal
+
+
+def joint_chain(joint_id: str) -> int:
+    """Index in :data:`CHAINS` of the limb a joint moves (its child segment's)."""
+    return CHAINS.index(_SEGMENT_BY_ID[_JOINT_BY_ID[joint_id].child].chain)
 
 
 def site_positions(lengths, rotations=None) -> np.ndarray:

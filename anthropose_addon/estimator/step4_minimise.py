@@ -1,0 +1,321 @@
+"""Step 4 of Algorithm 2 (§4.3): the constrained minimisation over lengths and angles, and the ranking.
+
+Every Step-3 candidate is refined by :func:`refine` (the :class:`.objective.Objective` minimised by
+:func:`.lm.levenberg_marquardt`, all candidates as one batch), fitted once more to the clicks
+(:func:`_fit_and_polish`), turned into :class:`Hypothesis` objects (:func:`describe`), joined by a second
+Step 3 at the refined scale (:func:`rebranch`) and ranked (:attr:`Hypothesis.rank_key`, :func:`distinct`).
+:func:`warm_solve` re-solves from a previous hypothesis (a dragged landmark, a flipped segment).
+
+The paper used BFGS; the problem is a sum of squares, for which Gauss-Newton/LM converges far faster.
+The departures from the paper and their measured reasons are in ``docs/solver.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import skeleton as sk
+from .camera import ScaledOrthographic
+from .errors import AnthroposeError
+from .kinematics import KINEMATICS as KIN
+from .layout import FIRST_OF_TYPE, LAYOUT
+from .objective import Objective
+from .priors import load_pose_prior
+from .problem import Problem, pose
+from .step3_initial_poses import (CHAIN_DOFS, POSE_PRIOR_WEIGHT, Edge, limb_options, make_edges,
+                                  start_vector)
+
+__all__ = ["Hypothesis", "refine", "describe", "distinct", "rebranch", "warm_solve", "warm_vector",
+           "flip_edges", "pose_naturalness"]
+
+#: Weight of the Step-3 plausibility score when ranking refined hypotheses.
+RANK_SCORE_WEIGHT = 0.25
+#: Pixels per standard deviation of the pose prior inside Step 4 (a weak pull; see refine()).
+POSE_PRIOR_FIT = 0.5
+RANK_BY_COST = True
+#: Least depth (Step 4): pixels of residual per pixel of depth between clicked sites of one body.
+FLAT_WEIGHT = 0.1
+#: Candidates of the second Step 3 at the refined scale and lengths (0: none).
+REBRANCH_CANDIDATES = 8
+#: Whether the second Step 3 also branches the hands and the head.  Off: on the bench (full clicks, 80 cases x 2)
+#: it raised the true sign pattern among the K from 25/20 to 32/24 %, but its 8 candidates then went to hand and
+#: head signs and lost a limb's better branch on a MediaPipe observation (top-1 16 px RMS instead of 7.3 px).
+REBRANCH_MINOR = False
+#: Iterations of the final fit to the clicks, least depth off, each hypothesis held to its depth signs (0: none).
+POLISH_ITER = 15
+#: With segments marked parallel, the final fit frees the scale as well as the lengths (the marks measure it):
+#: bench, LSP clicks with marks, 100 cases: the ratio of two marked segments 4.9 -> 3.9 % off, top-1 3D
+#: 3.2 -> 3.4 %.  Without marks it holds least depth's scale (freeing it there: top-1 3.7 -> 4.1 %).
+POLISH_FREE_SCALE = True
+#: Least depth on the segments marked parallel (Step 4).
+PARALLEL_WEIGHT = 1.0
+#: Scale of the robust loss on the clicks, as a fraction of the person's height in pixels.
+ROBUST_FRACTION = 0.015
+
+
+@dataclass
+class Hypothesis:
+    """One solution: parameters, derived geometry and its cost."""
+
+    x: np.ndarray
+    R_ref: np.ndarray
+    cost: float
+    lengths: np.ndarray = None   # (22,) model units before normalisation
+    sites: np.ndarray = None     # (25, 3) camera frame, model units
+    frames: np.ndarray = None    # (22, 3, 3)
+    root: np.ndarray = None      # (3, 3)
+    rms_px: float = 0.0
+    plausibility: float = 0.0    # Step-3 score of its depth choices (lower: more plausible)
+
+    n_obs: int = 0
+    naturalness: float = 0.0     # squared distance of the angles from real movement (pose prior)
+
+    @property
+    def rank_key(self):
+        # The reprojection error, not the whole cost: the proportion prior would otherwise rank a
+        # hypothesis by how average its lengths are rather than by how well its depth choices fit.
+        fit = self.cost if RANK_BY_COST else self.n_obs * self.rms_px ** 2
+        return fit + RANK_SCORE_WEIGHT * self.plausibility + POSE_PRIOR_WEIGHT * self.naturalness
+
+    @property
+    def scale(self):
+        return float(math.exp(self.x[LAYOUT.log_scale]))
+
+    @property
+    def translation(self):
+        return self.x[LAYOUT.translation].copy()
+
+    @property
+    def angles(self):
+        return self.x[LAYOUT.theta].copy()
+
+    def depth_sign(self, seg: str, min_deg=1.0) -> int:
+        """+1 if the segment's distal end is nearer the camera, -1 if farther, 0 within min_deg of the image."""
+        k = sk.segment_index(seg)
+        d = self.sites[KIN.distal[k]] - self.sites[KIN.proximal[k]]
+        n = float(np.linalg.norm(d))
+        if n == 0 or abs(d[2]) < math.sin(math.radians(min_deg)) * n:
+            return 0
+        return 1 if d[2] > 0 else -1
+
+
+def _least_depth(prob: Problem, least_depth):
+    """Site pairs and weights of the least-depth rows, or None.
+
+    Least depth on every clicked rigid pair, and (stronger) none on the segments marked parallel: the
+    marks measure lengths (Proposition 3.1) only if Step 4 keeps those segments in the image plane.
+    """
+    fe = [e for e in make_edges(prob, 1.0) if (least_depth and prob.flat_weight > 0) or e.parallel]
+    if not fe:
+        return None
+    w = np.array([prob.parallel_weight if e.parallel else prob.flat_weight for e in fe])
+    return np.array([e.i for e in fe], dtype=int), np.array([e.j for e in fe], dtype=int), w
+
+
+def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter=60, keep_signs=None,
+           least_depth=True):
+    """Step 4 (§4.3): minimise the reprojection error subject to the constraints.
+
+    Parameters
+    ----------
+    X : ndarray, shape (B, size)
+    R_ref : ndarray, shape (B, 3, 3)
+    keep_signs : list of Edge, optional
+        Holds each hypothesis to the depth order it starts with on those site pairs (a hinge, zero at
+        the truth).
+    least_depth : bool
+        Least depth on every clicked rigid pair (the parallel marks are held regardless).
+
+    Returns
+    -------
+    LMResult
+    """
+    free = np.ones(LAYOUT.size, dtype=bool)
+    free[LAYOUT.log_scale] = free_scale
+    free[LAYOUT.lengths] = free_lengths
+    signs = None
+    if keep_signs:
+        ii = np.array([e.i for e in keep_signs])
+        jj = np.array([e.j for e in keep_signs])
+        P = pose(prob, X, R_ref)[1]
+        signs = (ii, jj, np.sign(P[:, jj, 2] - P[:, ii, 2]))
+    # A weak pull toward the angles of real movement: it settles what no click observes (wrist
+    # pronation, the foot's roll, a straight limb's twist) at natural values instead of zero.
+    prior = None if prob.pose_prior_fit <= 0 else (load_pose_prior(), prob.pose_prior_fit)
+    obj = Objective(prob, R_ref, pose_prior=prior, signs=signs, flat=_least_depth(prob, least_depth))
+    return obj.minimise(X, free, max_iter=max_iter)
+
+
+def describe(prob: Problem, X, R_ref, cost, score=None):
+    """Turn refined parameter vectors ``X`` (B, size) into :class:`Hypothesis` objects."""
+    L, P, R, R0 = pose(prob, X, R_ref)
+    s = LAYOUT.scale(X)
+    out = []
+    for b in range(X.shape[0]):
+        pred = ScaledOrthographic(s[b], X[b, LAYOUT.translation]).project(P[b, prob.obs])
+        rms = float(np.sqrt(np.mean(np.sum((pred - prob.uv) ** 2, axis=1))))
+        out.append(Hypothesis(X[b].copy(), R_ref[b].copy(), float(cost[b]), L[b].copy(), P[b].copy(),
+                              R[b].copy(), R0[b].copy(), rms, 0.0 if score is None else float(score[b]),
+                              len(prob.obs), pose_naturalness(X[b, LAYOUT.theta])))
+    return out
+
+
+def pose_naturalness(theta):
+    """Twice the learned pose prior's negative log-density of the angles (nats; on the scale of a sum
+    of squared standard deviations, like the other rank terms)."""
+    return 2.0 * float(load_pose_prior().nll(np.asarray(theta, float)))
+
+
+def distinct(hyps, max_hypotheses):
+    """Best first (:attr:`Hypothesis.rank_key`), dropping near-duplicates (same pose within 1 % of stature).
+
+    Exact or nearly exact clicks let many depth choices fit equally well after Step 4, so the order
+    also weighs how well each hypothesis' depth choices fitted the joint limits and the known lengths
+    in Step 3.
+    """
+    hyps = sorted(hyps, key=lambda h: h.rank_key)
+    kept = []
+    for h in hyps:
+        if not any(np.max(np.abs(h.sites - k.sites)) < 0.01 * sk.model_stature(k.lengths) for k in kept):
+            kept.append(h)
+        if len(kept) >= max_hypotheses:
+            break
+    return kept
+
+
+def _fit_and_polish(prob: Problem, X, R_ref, keep, free_lengths, max_iter):
+    """:func:`refine`, then the final fit to the clicks (least depth off, signs kept), angles clipped."""
+    X = refine(prob, X, R_ref, free_lengths=free_lengths, max_iter=max_iter, keep_signs=keep).x
+    if POLISH_ITER and prob.flat_weight > 0:
+        # the scale is freed only where marked segments measure it (Proposition 3.1); without marks least
+        # depth's scale is the better guess
+        free_scale = POLISH_FREE_SCALE and bool(prob.parallel)
+        X = refine(prob, X, R_ref, free_lengths=True, free_scale=free_scale, max_iter=POLISH_ITER,
+                   keep_signs=keep, least_depth=False).x
+    return _within_limits(prob, X, R_ref)
+
+
+def rebranch(prob: Problem, h: Hypothesis, max_candidates, max_iter=40, free_lengths=True):
+    """Step 3 again at the refined scale and lengths (§4.4's two depth solutions per segment).
+
+    At the initial (minimum feasible) scale many foreshortened segments have ``dz`` near 0 and are never
+    branched; after Step 4 the scale and lengths are the fitted ones, so the depth magnitudes and which
+    segments are ambiguous are known far better.  The torso of ``h`` is kept; every limb is refitted under
+    every sign choice of its segments (:func:`.step3_initial_poses.limb_options`), the best combinations
+    refined.
+    """
+    prob2 = dataclasses.replace(prob, lengths0=h.lengths)
+    x = h.x.copy()
+    x[LAYOUT.lengths] = 0.0
+    # at the refined scale the hands and the head are worth branching too (their depth is known well enough)
+    edges = [e for e in make_edges(prob2, h.scale, branch_minor=REBRANCH_MINOR) if e.branch or e.forced or e.dz == 0.0]
+    if not any(e.branch and e.chain > 0 for e in edges):
+        return []
+    P = pose(prob2, x[None], h.R_ref[None])[1][0]
+    base = np.array([[e.forced * e.dz if e.forced else P[e.j, 2] - P[e.i, 2] for e in edges]])
+    cand = limb_options(prob2, edges, x[None], h.R_ref[None], base, max_candidates=max_candidates,
+                        max_iter=max_iter)
+    keep = [e for e in edges if e.branch]
+    X, cost = _fit_and_polish(prob2, cand.X, cand.R_ref, keep, free_lengths, max_iter)
+    return describe(prob2, X, cand.R_ref, cost, cand.score)
+
+
+def _within_limits(prob: Problem, X, R_ref):
+    """Clip the angles onto the joint limits (the hinges allow a fraction of a degree past them)
+    and return the parameters with their cost."""
+    X = X.copy()
+    X[:, LAYOUT.theta] = np.clip(X[:, LAYOUT.theta], prob.limits[:, 0], prob.limits[:, 1])
+    r = Objective(prob, R_ref).residuals(X)
+    return X, np.einsum("bm,bm->b", r, r)
+
+
+def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_chain_edges=None):
+    """Re-solve from a previous hypothesis (a dragged landmark, a flipped segment).
+
+    Parameters
+    ----------
+    x : ndarray, shape (size,)
+    R_ref : ndarray, shape (3, 3)
+    flip_chain_edges : (list of Edge, ndarray (k,), int), optional
+        The flipped segment's chain: its depth edges, their signed targets and the chain (:func:`flip_edges`).
+    """
+    X = np.asarray(x, dtype=float)[None, :]
+    R = np.asarray(R_ref, dtype=float)[None]
+    if flip_chain_edges is not None:
+        # Re-fit the flipped segment's limb to its new depth targets, from where it is and from the
+        # neutral start (the mirrored pose is often far from the current one), and keep the better.
+        edges, targets, chain = flip_chain_edges
+        free = np.zeros(LAYOUT.size, dtype=bool)
+        free[LAYOUT.theta] = CHAIN_DOFS[chain]
+        X2 = np.repeat(X, 2, axis=0)
+        X2[1, LAYOUT.theta][CHAIN_DOFS[chain]] = start_vector(1.0, (0.0, 0.0))[LAYOUT.theta][CHAIN_DOFS[chain]]
+        obj = Objective(prob, np.repeat(R, 2, axis=0), edges, np.repeat(targets[None, :], 2, axis=0))
+        res = obj.minimise(X2, free, max_iter=max_iter)
+        X = res.x[[int(np.argmin(res.cost))]]
+    X = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter).x
+    X, cost = _within_limits(prob, X, R)
+    return describe(prob, X, R, cost)[0]
+
+
+def flip_edges(prob: Problem, x, R, seg_id):
+    """Depth targets that keep every segment of a chain as it is but the flipped one.
+
+    Returns
+    -------
+    (list of Edge, ndarray (k,), int) or None
+        The chain's edges, their signed targets and the chain; None when ``seg_id`` has no depth edge.
+    """
+    edges = make_edges(prob, math.exp(x[LAYOUT.log_scale]))
+    P = pose(prob, x[None], R[None])[1]
+    chain = None
+    targets = np.zeros(len(edges))
+    for k, e in enumerate(edges):
+        cur = P[0, e.j, 2] - P[0, e.i, 2]
+        targets[k] = math.copysign(e.dz, cur)
+        if e.body == seg_id:
+            chain = e.chain
+            targets[k] = prob.forced.get(seg_id, -np.sign(cur) or 1.0) * e.dz
+    if chain is None:
+        return None
+    keep = [k for k, e in enumerate(edges) if e.chain == chain]
+    return [edges[k] for k in keep], targets[keep], chain
+
+
+def warm_vector(prob: Problem, hyp: dict):
+    """Parameter vector (size,) and reference rotation (3, 3) of a hypothesis of an earlier estimate.
+
+    Checked: shapes, finiteness, ranges (an :class:`.errors.AnthroposeError` names what is wrong).  The
+    angles are clipped onto the limits and the lengths read as offsets from ``prob.lengths0``.
+    """
+    bad = "warm_start is not a hypothesis of an anthropose.estimate/1"
+    try:
+        cam = hyp["camera"]
+        R = np.array(cam["rotation"], dtype=float)
+        s = cam["scale"]
+        t = np.array(cam["translation"], dtype=float)
+        ang = [np.asarray(hyp["angles"][j.id], dtype=float) for j in sk.JOINTS]
+        L = np.array([hyp["lengths"][s_] for s_ in sk.SEGMENT_NAMES], dtype=float)
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
+        raise AnthroposeError(f"{bad}: {type(exc).__name__} {exc} (pass a hypothesis of an earlier estimate)") from None
+    for j, a in zip(sk.JOINTS, ang):
+        if a.shape != (len(j.dofs),):
+            raise AnthroposeError(f"{bad}: angles of {j.id} must be {len(j.dofs)} numbers (degrees)")
+    ang = np.radians(np.concatenate(ang))
+    if isinstance(s, bool) or not isinstance(s, (int, float)):
+        raise AnthroposeError(f"{bad}: camera scale must be a number")
+    s = float(s)
+    if R.shape != (3, 3) or t.shape != (2,):
+        raise AnthroposeError(f"{bad}: camera rotation must be 3x3 and translation 2 numbers")
+    if not all(np.all(np.isfinite(v)) for v in (R, t, ang, L)) or not (math.isfinite(s) and 0 < s < 1e12):
+        raise AnthroposeError(f"{bad}: its camera, angles or lengths hold non-finite or non-positive numbers")
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
+        raise AnthroposeError(f"{bad}: camera rotation is not a rotation matrix")
+    if np.any(np.abs(t) > 1e7) or not np.all(L > 0):
+        raise AnthroposeError(f"{bad}: camera translation out of range or lengths not positive")
+    x = LAYOUT.vector(s, t, theta=np.clip(ang, prob.limits[:, 0], prob.limits[:, 1]),
+                      lengths=np.log(L[FIRST_OF_TYPE] / prob.lengths0[FIRST_OF_TYPE]))
+    return x, R
