@@ -166,7 +166,7 @@ def _profile_md(p):
     lines += ["", "Top functions by own time:", "", "| function | calls | own time | % |", "|---|---:|---:|---:|"]
     for t in p["top_tottime"][:12]:
         lines.append(f"| `{t['function']}` | {t['ncalls']} | {t['tottime_s'] * 1000:.1f} ms | {t['tottime_pct']:.1f} % |")
-    lines += ["", "Lane trace (every `residuals()` call; a wrapper, the solver is unchanged):", "",
+    lines += ["", "Lane trace (every objective evaluation, `Objective._evaluate`; a wrapper, the solver is unchanged):", "",
               "| solve | wall | residuals calls | lane evaluations | residuals time | per call | best rms |",
               "|---|---:|---:|---:|---:|---:|---:|"]
     for name, tr in p["traces"].items():

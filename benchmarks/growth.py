@@ -3,7 +3,7 @@
 Sites are added one at a time in :data:`_inputs.GROWTH_ORDER` (each adds one edge between two clicked sites of
 one rigid body).  For each subset: the edges, the branching ones (both depth signs worth trying), 2^branching
 sign combinations an exhaustive search would visit, the lanes the solver actually evaluates
-(``solver.initial_poses``: phase A one lane per torso seed, phase B torso seeds x max_limb 2^k), the candidates
+(``step3_initial_poses.initial_poses``: phase A one lane per torso seed, phase B torso seeds x max_limb 2^k), the candidates
 handed to the refinement, and the wall time of ``initial_poses`` and of a whole cold ``estimate``.
 """
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 import statistics
 import time
 
-from anthropose_addon.estimator import api, estimate, solver as so
+from anthropose_addon.estimator import api, estimate, step3_initial_poses as s3
 from anthropose_addon.estimator.formats import parse_observation
 
 from . import _inputs
@@ -22,8 +22,8 @@ def _problem(obs):
     o = api._check_options({})
     parsed = parse_observation(obs)
     prob, *_ = api._build_problem(parsed, o, [])
-    s0, _ = so.initial_scale(prob, parsed.parallel)
-    return prob, s0, so.initial_translation(prob)
+    s0, _ = s3.initial_scale(prob, parsed.parallel)
+    return prob, s0, s3.initial_translation(prob)
 
 
 def run(trial_index=0, reps=None) -> list[dict]:
@@ -34,15 +34,15 @@ def run(trial_index=0, reps=None) -> list[dict]:
         sites = _inputs.GROWTH_ORDER[:k]
         obs = _inputs.subset_observation(t, sites)
         prob, s0, t0 = _problem(obs)
-        edges = so.make_edges(prob, s0)
+        edges = s3.make_edges(prob, s0)
         used = [e for e in edges if e.branch or e.forced or e.dz == 0.0]
         n_branch = sum(e.branch for e in edges)
         with api._SingleThreadBLAS():
-            seeds, _ = so.torso_hypotheses(prob, s0, t0, used)
+            seeds, _ = s3.torso_hypotheses(prob, s0, t0, used)
             ip_times = []
             for _ in range(reps):
                 c0 = time.perf_counter()
-                cand = so.initial_poses(prob, s0, t0)
+                cand = s3.initial_poses(prob, s0, t0)
                 ip_times.append(time.perf_counter() - c0)
         est_times = []
         for _ in range(reps):

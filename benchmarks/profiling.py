@@ -12,13 +12,13 @@ from . import _inputs
 
 PHASES = (
     ("api.py", "_build_problem", "step 2: initial lengths + problem"),
-    ("solver.py", "initial_poses", "step 3: initial poses (all lanes)"),
-    ("solver.py", "refine", "step 4: refinement of candidates"),
-    ("solver.py", "describe", "hypotheses -> arrays"),
+    ("step3_initial_poses.py", "initial_poses", "step 3: initial poses (all lanes)"),
+    ("step4_minimise.py", "refine", "step 4: refinement of candidates"),
+    ("step4_minimise.py", "describe", "hypotheses -> arrays"),
     ("api.py", "_hypothesis_dict", "hypotheses -> JSON dicts"),
-    ("solver.py", "levenberg_marquardt", "  all LM loops (steps 3+4)"),
-    ("solver.py", "residuals", "  residuals + Jacobian"),
-    ("solver.py", "_pose", "  _pose (FK + Jacobian blocks)"),
+    ("lm.py", "levenberg_marquardt", "  all LM loops (steps 3+4)"),
+    ("objective.py", "_evaluate", "  residuals + Jacobian (all blocks)"),
+    ("objective.py", "_site_jacobian", "  sites' Jacobian over the free pose parameters"),
     ("kinematics.py", "evaluate_batch", "  forward kinematics"),
     ("kinematics.py", "angle_jacobian", "  angle Jacobian (cross products)"),
     ("kinematics.py", "log_length_jacobian", "  length Jacobian"),
@@ -55,26 +55,25 @@ def run(trial_index=0, repeats=2) -> dict:
 
 
 def lane_trace(obs, **opts) -> dict:
-    """Batch size of every residuals() call during one estimate (monkeypatched wrapper; the solver is untouched)."""
-    from anthropose_addon.estimator import solver as so
-    orig = so.residuals
+    """Batch size of every objective evaluation during one estimate (a wrapper on
+    ``Objective._evaluate``, the solver is untouched)."""
+    from anthropose_addon.estimator.objective import Objective
+    orig = Objective._evaluate
     calls = []
 
-    def wrapped(prob, X, *a, **k):
+    def wrapped(self, X, *a, **k):
         t0 = time.perf_counter()
-        out = orig(prob, X, *a, **k)
-        # residuals() returns r alone (trial steps) or (r, H, g) (accepted steps): record the rows of r
-        r = out[0] if isinstance(out, tuple) else out
-        calls.append((X.shape[0], r.shape[1], time.perf_counter() - t0))
+        out = orig(self, X, *a, **k)
+        calls.append((X.shape[0], self.size, time.perf_counter() - t0))
         return out
 
-    so.residuals = wrapped
+    Objective._evaluate = wrapped
     try:
         t0 = time.perf_counter()
         est = estimate(obs, **opts)
         wall = time.perf_counter() - t0
     finally:
-        so.residuals = orig
+        Objective._evaluate = orig
     lanes = sum(c[0] for c in calls)
     return {"wall_ms": 1000 * wall, "residual_calls": len(calls), "lane_evaluations": lanes,
             "residual_ms": 1000 * sum(c[2] for c in calls),

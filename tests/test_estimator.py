@@ -14,7 +14,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from anthropose_addon.estimator import (AnthroposeError, ObservationError, anthropometry as an, estimate,
-                                        kinematics as kin, skeleton as sk, solver as so)
+                                        kinematics as kin, skeleton as sk, step3_initial_poses as s3,
+                                        step4_minimise as s4)
+from anthropose_addon.estimator.layout import LAYOUT
+from anthropose_addon.estimator.objective import Objective
+from anthropose_addon.estimator.problem import Problem
 from anthropose_addon.estimator.api import _SingleThreadBLAS, _type_values
 from anthropose_addon.estimator.limits import joint_limits
 
@@ -68,47 +72,47 @@ def test_rest_pose_is_the_anatomical_position():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_analytic_jacobian_matches_finite_differences(seed):
     obs, L, th, P, R, _ = synthetic(seed)
-    prob = so.Problem(sites=tuple(obs["landmarks"]), uv=np.array(list(obs["landmarks"].values())), lengths0=L,
-                      log_bounds=np.column_stack([np.log(_type_values(L)) - 0.05, np.log(_type_values(L)) + 0.05]),
-                      limits=np.column_stack([LIM.lower, LIM.upper]),
-                      ratios=[([sk.segment_index("LLA")], [sk.segment_index("LUA")], -1.0, -0.9)])
+    prob = Problem(sites=tuple(obs["landmarks"]), uv=np.array(list(obs["landmarks"].values())), lengths0=L,
+                   log_bounds=np.column_stack([np.log(_type_values(L)) - 0.05, np.log(_type_values(L)) + 0.05]),
+                   limits=np.column_stack([LIM.lower, LIM.upper]),
+                   ratios=[([sk.segment_index("LLA")], [sk.segment_index("LUA")], -1.0, -0.9)])
     rng = np.random.default_rng(seed)
-    x = so.start_vector(480.0, np.array([510.0, 490.0]))
-    x[so.I_ROOT] = rng.normal(0, 0.3, 3)
-    x[so.I_THETA] = th + rng.normal(0, 0.2, len(th))
-    x[so.I_U] = rng.normal(0, 0.03, len(sk.LENGTH_TYPES))
+    x = s3.start_vector(480.0, np.array([510.0, 490.0]))
+    x[LAYOUT.root] = rng.normal(0, 0.3, 3)
+    x[LAYOUT.theta] = th + rng.normal(0, 0.2, len(th))
+    x[LAYOUT.lengths] = rng.normal(0, 0.03, len(sk.LENGTH_TYPES))
     X, Rr = x[None], R[None]
-    edges = so.make_edges(prob, 480.0)
-    tg = np.array([[e.dz for e in edges]])
-    free = np.arange(so.N_PARAMS)
-    r, H, g = so.residuals(prob, X, Rr, edges, tg, free=free)
-    assert np.allclose(so.residuals(prob, X, Rr, edges, tg), r)        # r alone is the same r
+    edges = s3.make_edges(prob, 480.0)
+    obj = Objective(prob, Rr, edges, np.array([[e.dz for e in edges]]))
+    free = np.arange(LAYOUT.size)
+    r, H, g = obj(X, np.arange(1), free)
+    assert np.allclose(obj.residuals(X), r)        # r alone is the same r
     eps = 1e-6
-    J = np.empty((r.shape[1], so.N_PARAMS))
-    for p in range(so.N_PARAMS):
+    J = np.empty((r.shape[1], LAYOUT.size))
+    for p in range(LAYOUT.size):
         X2 = X.copy()
         X2[0, p] += eps
-        J[:, p] = (so.residuals(prob, X2, Rr, edges, tg) - r)[0] / eps
+        J[:, p] = (obj.residuals(X2) - r)[0] / eps
     # the normal equations from the analytic Jacobian match those of finite differences
     # (hinges switching on between x and x + eps could spoil single entries: none at these points)
     assert np.allclose(H[0], J.T @ J, rtol=1e-3, atol=1e-3 * np.abs(J.T @ J).max())
     assert np.allclose(g[0], J.T @ r[0], rtol=1e-3, atol=1e-3 * np.abs(J.T @ r[0]).max())
     # and a subset of free parameters gives the sub-blocks
     sub = np.array([0, 1, 5, 10, 30, 50])
-    r2, H2, g2 = so.residuals(prob, X, Rr, edges, tg, free=sub)
+    r2, H2, g2 = obj(X, np.arange(1), sub)
     assert np.allclose(H2[0], H[0][np.ix_(sub, sub)]) and np.allclose(g2[0], g[0][sub])
 
 
 def test_truth_is_a_zero_cost_point():
     obs, L, th, P, R, q = synthetic(3)
     sites = tuple(obs["landmarks"])
-    prob = so.Problem(sites=sites, uv=np.array([obs["landmarks"][s] for s in sites]), lengths0=L,
-                      log_bounds=np.column_stack([np.log(_type_values(L)) - 0.1, np.log(_type_values(L)) + 0.1]),
-                      limits=np.column_stack([LIM.lower, LIM.upper]),
-                      ratios=[([sk.segment_index("LF")], [sk.segment_index("LUL")], -2.0, 0.0)])
-    x = so.start_vector(500.0, np.array([500.0, 500.0]))
-    x[so.I_THETA] = th
-    r = so.residuals(prob, x[None], R[None])
+    prob = Problem(sites=sites, uv=np.array([obs["landmarks"][s] for s in sites]), lengths0=L,
+                   log_bounds=np.column_stack([np.log(_type_values(L)) - 0.1, np.log(_type_values(L)) + 0.1]),
+                   limits=np.column_stack([LIM.lower, LIM.upper]),
+                   ratios=[([sk.segment_index("LF")], [sk.segment_index("LUL")], -2.0, 0.0)])
+    x = s3.start_vector(500.0, np.array([500.0, 500.0]))
+    x[LAYOUT.theta] = th
+    r = Objective(prob, R[None]).residuals(x[None])
     assert float((r ** 2).sum()) < 1e-18
 
 
@@ -357,4 +361,4 @@ def test_pose_prior_ranks_natural_poses_first():
     pp = load_pose_prior()
     mu = pp.means[np.argmax(pp.weights)]
     assert np.all(mu >= LIM.lower - 1e-6) and np.all(mu <= LIM.upper + 1e-6)
-    assert so.pose_naturalness(mu) < so.pose_naturalness(LIM.upper)
+    assert s4.pose_naturalness(mu) < s4.pose_naturalness(LIM.upper)
