@@ -7,8 +7,13 @@ Uncalibrated Image*, CVIU 2001.  Algorithm 2 of the paper:
 2. initial lengths from the cadre family and the covering set
    (:mod:`.anthropometry`, §3.4-3.5, §4.2);
 3. initial poses from the two depth solutions of every segment, pruned by
-   the joint limits (:mod:`.solver`, :mod:`.limits`, §4.4);
-4. the constrained minimisation over lengths and angles (:mod:`.solver`, §4.3).
+   the joint limits (:mod:`.step3_initial_poses`, :mod:`.limits`, §4.4);
+4. the constrained minimisation over lengths and angles and the ranking
+   (:mod:`.step4_minimise`, §4.3): the objective's named blocks
+   (:mod:`.objective`) over the parameter vector (:mod:`.layout`), minimised
+   by a batched Levenberg-Marquardt (:mod:`.lm`).
+
+:func:`.solver.solve` runs Steps 3 and 4 in order.
 
 Use :func:`estimate` (JSON in, JSON out) or ``python -m anthropose_addon.estimator``.
 """
