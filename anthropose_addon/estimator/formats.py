@@ -175,6 +175,26 @@ def parse_observation(data) -> Observation:
         population, a bad image size, a ``depth`` that is not an object of
         segment -> "toward"/"away".
     """
+    name = _parse_header(data)
+    warnings: list[str] = []
+    landmarks = _parse_landmarks(data.get("landmarks"), warnings)
+    image = None
+    if data.get("image") is not None:
+        image = _image_size(data["image"])
+        warnings.extend(landmarks_outside(landmarks, image))
+    parallel = _parse_parallel(data.get("parallel"), landmarks)
+    population = data.get("population")
+    if population is None:
+        population = "ansur2"
+    if not isinstance(population, str) or population not in POPULATION_NAMES:
+        raise ObservationError(f"unknown population {_short(population)}; choose one of {', '.join(POPULATION_NAMES)}")
+    depth = _parse_depth(data.get("depth"))
+    return Observation(landmarks=landmarks, parallel=tuple(parallel), population=population,
+                       image=image, depth=depth, warnings=warnings, name=name)
+
+
+def _parse_header(data):
+    """The observation's keys, format and name (returned)."""
     if not isinstance(data, dict):
         raise ObservationError(f"an observation must be a JSON object, got {type(data).__name__}")
     unknown = [k for k in data if k not in _KNOWN_KEYS]
@@ -190,9 +210,12 @@ def parse_observation(data) -> Observation:
     name = data.get("name")
     if name is not None and not isinstance(name, str):
         raise ObservationError(f"'name' must be a string, got {_short(name)}")
-    warnings: list[str] = []
+    return name
 
-    raw = data.get("landmarks")
+
+def _parse_landmarks(raw, warnings) -> dict[str, np.ndarray]:
+    """Site -> pixel of the clicked sites (``lc``/``rc`` folded into ``sp``), checked for coincident clicks
+    and a measurable spread."""
     if not isinstance(raw, dict) or not raw:
         raise ObservationError("'landmarks' must be a non-empty object: site id -> [x, y] in pixels")
     landmarks: dict[str, np.ndarray] = {}
@@ -231,13 +254,11 @@ def parse_observation(data) -> Observation:
             raise ObservationError(
                 f"the landmarks span only {extent:.3g} pixels: a body cannot be measured at that size; "
                 "give the clicks in pixels of the photo")
+    return landmarks
 
-    image = None
-    if data.get("image") is not None:
-        image = _image_size(data["image"])
-        warnings.extend(landmarks_outside(landmarks, image))
 
-    parallel_raw = data.get("parallel")
+def _parse_parallel(parallel_raw, landmarks) -> list[str]:
+    """The segments marked parallel, each with its ends clicked and a projection of at least a pixel."""
     if parallel_raw is None:
         parallel_raw = []
     if not isinstance(parallel_raw, (list, tuple)):
@@ -258,14 +279,11 @@ def parse_observation(data) -> Observation:
                 "a segment parallel to the image shows its full length; unmark it")
         if seg not in parallel:
             parallel.append(seg)
+    return parallel
 
-    population = data.get("population")
-    if population is None:
-        population = "ansur2"
-    if not isinstance(population, str) or population not in POPULATION_NAMES:
-        raise ObservationError(f"unknown population {_short(population)}; choose one of {', '.join(POPULATION_NAMES)}")
 
-    depth_raw = data.get("depth")
+def _parse_depth(depth_raw) -> dict[str, int]:
+    """Forced depth signs: segment -> +1 (toward the camera) / -1 (away); "" means not forced."""
     if depth_raw is None:
         depth_raw = {}
     if not isinstance(depth_raw, dict):
@@ -280,9 +298,7 @@ def parse_observation(data) -> Observation:
         if v not in ("toward", "away"):
             raise ObservationError(f"'depth' of {seg!r} must be \"toward\" or \"away\", got {_short(v)}")
         depth[seg] = 1 if v == "toward" else -1
-
-    return Observation(landmarks=landmarks, parallel=tuple(parallel), population=population,
-                       image=image, depth=depth, warnings=warnings, name=name)
+    return depth
 
 
 def observation_to_dict(obs: Observation) -> dict:
