@@ -9,11 +9,11 @@ minimisation, the ranking and the warm re-solve) is :mod:`.step4_minimise`, over
 from __future__ import annotations
 
 from .kinematics import KINEMATICS as KIN  # noqa: F401  (api._build_problem reads it here)
+from . import step4_minimise as s4
 from .problem import Problem
 from .step3_initial_poses import initial_poses, initial_scale, initial_translation
-from .step4_minimise import (FLAT_WEIGHT, PARALLEL_WEIGHT, POSE_PRIOR_FIT, REBRANCH_CANDIDATES,  # noqa: F401
-                             ROBUST_FRACTION, Hypothesis, _fit_and_polish, _within_limits, describe, distinct,
-                             rebranch, warm_solve)
+from .step4_minimise import (FLAT_WEIGHT, PARALLEL_WEIGHT, POSE_PRIOR_FIT, ROBUST_FRACTION,  # noqa: F401
+                             Hypothesis, warm_solve)
 
 __all__ = ["Problem", "Hypothesis", "solve", "warm_solve", "initial_scale"]
 
@@ -33,11 +33,11 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
     cand = initial_poses(prob, s0, t0, max_candidates=max(max_candidates, max_hypotheses))
     if optimise:
         keep = [e for e in cand.lanes["edges"] if e.branch]
-        X, cost = _fit_and_polish(prob, cand.X, cand.R_ref, keep, free_lengths, max_iter)
+        X, cost = s4._fit_and_polish(prob, cand.X, cand.R_ref, keep, free_lengths, max_iter)
     else:
-        X, cost = _within_limits(prob, cand.X, cand.R_ref)
-    hyps = describe(prob, X, cand.R_ref, cost, cand.score)
-    if optimise and REBRANCH_CANDIDATES:
-        hyps += rebranch(prob, min(hyps, key=lambda h: h.rank_key), REBRANCH_CANDIDATES, max_iter=max_iter,
-                         free_lengths=free_lengths)
-    return distinct(hyps, max_hypotheses)
+        X, cost = s4._within_limits(prob, cand.X, cand.R_ref)
+    hyps = s4.describe(prob, X, cand.R_ref, cost, cand.score)
+    if optimise and s4.REBRANCH_CANDIDATES:
+        hyps += s4.rebranch(prob, min(hyps, key=lambda h: h.rank_key), s4.REBRANCH_CANDIDATES, max_iter=max_iter,
+                            free_lengths=free_lengths)
+    return s4.distinct(hyps, max_hypotheses)

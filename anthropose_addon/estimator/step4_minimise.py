@@ -26,8 +26,7 @@ from .layout import FIRST_OF_TYPE, LAYOUT
 from .objective import Objective
 from .priors import load_pose_prior
 from .problem import Problem, pose
-from .step3_initial_poses import (CHAIN_DOFS, POSE_PRIOR_WEIGHT, Edge, limb_options, make_edges,
-                                  start_vector)
+from .step3_initial_poses import CHAIN_DOFS, POSE_PRIOR_WEIGHT, limb_options, make_edges, start_vector
 
 __all__ = ["Hypothesis", "refine", "describe", "distinct", "rebranch", "warm_solve", "warm_vector",
            "flip_edges", "pose_naturalness"]
