@@ -93,6 +93,7 @@ class Kinematics:
         self.n_types = len(sk.LENGTH_TYPES)
         self.type_matrix = np.zeros((self.n_types, N_SEG))
         self.type_matrix[self.type_of_segment, np.arange(N_SEG)] = 1.0
+        self._vectorise()
 
     # ------------------------------------------------------------------
     def evaluate(self, lengths, angles, root=None, jacobian=False):
@@ -145,6 +146,12 @@ class Kinematics:
     def evaluate_batch(self, lengths, angles, root, jacobian=True):
         """Batched :meth:`evaluate` with Jacobian data.
 
+        Vectorised over the tree rather than walking it: every DOF is a rotation about a signed
+        coordinate axis (:func:`axis_rotations`), each joint's rotation is the product of at most three
+        of them (two batched products over all joints), segment frames are composed one tree level at a
+        time (six levels), and the sites are one product of the segment vectors with the 0/1 matrix of
+        the chains that reach them.  About 20 array operations instead of ~150 small ones.
+
         Parameters
         ----------
         lengths : ndarray, shape (B, 22)
@@ -157,27 +164,59 @@ class Kinematics:
         """
         L = np.asarray(lengths, dtype=float)
         B = L.shape[0]
-        Rd = rotation_matrix(np.broadcast_to(self.dof_axes, (B, N_DOF, 3)), angles)   # (B, 41, 3, 3)
-        P = np.zeros((B, N_SITES, 3))
+        Rd = np.concatenate([axis_rotations(self._dof_axis, self._dof_sign * np.asarray(angles, float)),
+                             np.broadcast_to(np.eye(3), (B, 1, 3, 3))], axis=1)   # (B, 42, 3, 3), 41 = identity
+        T = self._joint_table                                                       # (J, 3) DOF per position
+        pre1 = Rd[:, T[:, 0]]
+        pre2 = pre1 @ Rd[:, T[:, 1]]
+        Rj = np.concatenate([pre2 @ Rd[:, T[:, 2]], np.broadcast_to(np.eye(3), (B, 1, 3, 3))], axis=1)
         R = np.empty((B, N_SEG, 3, 3))
-        axes = np.empty((B, N_DOF, 3))
-        for i in range(N_SEG):
-            p = self.parent[i]
-            Rc = root if p < 0 else R[:, p]
-            a, b = self.seg_dofs[i]
-            for k in range(a, b):
-                if jacobian:
-                    axes[:, k] = Rc @ self.dof_axes[k]
-                Rc = Rc @ Rd[:, k]
-            R[:, i] = Rc
-            P[:, self.distal[i]] = P[:, self.proximal[i]] + L[:, i, None] * (Rc @ self.rest[i])
-            if i == 3:
-                P[:, self.lc] = P[:, self.sp]
-                P[:, self.rc] = P[:, self.sp]
+        for segs, parents in self._levels:
+            Rp = root[:, None] if parents is None else R[:, parents]
+            R[:, segs] = Rp @ Rj[:, self._seg_joint[segs]]
+        V = L[:, :, None] * np.matmul(R, self._rest_col)[..., 0]                    # segment vectors (B, 22, 3)
+        P = np.matmul(self._site_chain, V)
         if not jacobian:
             return P, R
+        # DOF k (position m of its joint) turns about  R_parent_frame @ pre_m @ axis_k
+        # (the rotations before DOF k leave their own axes alone, so the joint's first DOF needs none)
+        local = np.empty((B, N_DOF, 3))
+        local[:, self._pos0] = self.dof_axes[self._pos0]
+        local[:, self._pos1] = np.matmul(pre1[:, self._dof_joint[self._pos1]], self._axis_col[self._pos1])[..., 0]
+        local[:, self._pos2] = np.matmul(pre2[:, self._dof_joint[self._pos2]], self._axis_col[self._pos2])[..., 0]
+        Rpar = np.concatenate([root[:, None], R], axis=1)[:, self._dof_parent_frame]
+        axes = np.matmul(Rpar, local[..., None])[..., 0]
         pivots = P[:, self.proximal[self.dof_segment]]
         return P, R, axes, pivots
+
+    def _vectorise(self):
+        """Index tables for :meth:`evaluate_batch`."""
+        ax = np.abs(self.dof_axes)
+        self._dof_axis = ax.argmax(axis=1)
+        self._dof_sign = self.dof_axes[np.arange(N_DOF), self._dof_axis]
+        joints = [(a, b) for a, b in dict.fromkeys(s for s in self.seg_dofs if s[1] > s[0])]
+        self._joint_table = np.full((len(joints), 3), N_DOF)                      # N_DOF: the identity slot
+        self._dof_joint = np.zeros(N_DOF, dtype=int)
+        self._dof_pos = np.zeros(N_DOF, dtype=int)
+        for j, (a, b) in enumerate(joints):
+            self._joint_table[j, :b - a] = np.arange(a, b)
+            self._dof_joint[a:b] = j
+            self._dof_pos[a:b] = np.arange(b - a)
+        jid = {ab: j for j, ab in enumerate(joints)}
+        self._seg_joint = np.array([jid.get(ab, len(joints)) for ab in self.seg_dofs])   # len(joints): identity
+        depth = np.zeros(N_SEG, dtype=int)
+        for i in range(N_SEG):
+            depth[i] = 0 if self.parent[i] < 0 else depth[self.parent[i]] + 1
+        self._levels = []
+        for d in range(depth.max() + 1):
+            segs = np.flatnonzero(depth == d)
+            self._levels.append((segs, None if d == 0 else self.parent[segs]))
+        self._site_chain = self.length_moved.T.astype(float)                        # (25, 22)
+        self._dof_parent_frame = self.parent[self.dof_segment] + 1        # 0: the root frame
+        self._pos0, self._pos1, self._pos2 = (np.flatnonzero(self._dof_pos == m) for m in range(3))
+        self._rest_col = self.rest[:, :, None]
+        self._axis_col = self.dof_axes[:, :, None]
+        self._type_site_seg = self.type_matrix[:, None, :] * self.length_moved.T[None, :, :]   # (13, 25, 22)
 
     def angle_jacobian(self, P, axes, pivots, dofs=None, sites=None):
         """dP/dθ: ``w_k x (p - c_k)`` for downstream sites, zero elsewhere.
@@ -215,9 +254,29 @@ class Kinematics:
         """
         t = np.arange(self.n_types) if types is None else np.asarray(types)
         S = np.arange(N_SITES) if sites is None else np.asarray(sites)
-        vec = np.asarray(lengths)[:, :, None] * np.matmul(R, self.rest[:, :, None])[..., 0]   # (B, 22, 3)
-        Jseg = self.length_moved[:, S][None, :, :, None] * vec[:, :, None, :]                  # (B, 22, |S|, 3)
-        return np.einsum("ts,bsij->btij", self.type_matrix[t], Jseg)
+        vec = np.asarray(lengths)[:, :, None] * np.matmul(R, self._rest_col)[..., 0]          # (B, 22, 3)
+        # one product with the 0/1 table type x site x segment (which segment vectors of a type reach a site)
+        return np.matmul(self._type_site_seg[np.ix_(t, S)][None], vec[:, None])
+
+
+def axis_rotations(axis, angles) -> np.ndarray:
+    """Rotations about coordinate axes: ``axis`` (k,) of 0/1/2 (x/y/z), ``angles`` (..., k) -> (..., k, 3, 3).
+
+    The closed form of :func:`rotation_matrix` for the axes every DOF of the skeleton uses.
+    """
+    t = np.asarray(angles, dtype=float)
+    c, s = np.cos(t), np.sin(t)
+    ax = np.asarray(axis)
+    k = ax.shape[0]
+    i, j, l = ax, (ax + 1) % 3, (ax + 2) % 3
+    M = np.zeros(t.shape + (9,))
+    n = np.arange(k)
+    M[..., n, 3 * i + i] = 1.0
+    M[..., n, 3 * j + j] = c
+    M[..., n, 3 * l + l] = c
+    M[..., n, 3 * j + l] = -s
+    M[..., n, 3 * l + j] = s
+    return M.reshape(t.shape + (3, 3))
 
 
 def cross(a, b):
