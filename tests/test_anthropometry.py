@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from anthropose_addon.estimator import anthropometry as A
+from anthropose_addon.estimator import lengths as LN
 from anthropose_addon.estimator import skeleton as S
 from anthropose_addon.estimator.errors import ObservationError, PopulationError
 
@@ -216,7 +217,7 @@ SUBSETS = [
 @pytest.mark.parametrize("q", [0, 1, 6, 14, 15, 40, 77, 142])
 @pytest.mark.parametrize("segs", SUBSETS)
 def test_q_star_recovers_exact_model(family, q, segs):
-    res = A.initial_lengths(_projected(family.lengths[q], segs), family)
+    res = LN.initial_lengths(_projected(family.lengths[q], segs), family)
     assert res.model_index == q
     np.testing.assert_allclose(res.lengths, family.lengths[q])
     assert res.distance < 1e-12
@@ -229,7 +230,7 @@ def test_q_star_minimises_the_paper_form(family):
     rng = np.random.default_rng(7)
     segs = ("UT+LT", "LUA", "LLA", "LUL", "LLL")
     h = {k: v * rng.uniform(0.95, 1.05) for k, v in _projected(family.lengths[30], segs).items()}
-    res = A.initial_lengths(h, family, ridge=0.0)
+    res = LN.initial_lengths(h, family, ridge=0.0)
     T = A.ratio_table(family)
     ks = [T.names.index(n) for n in res.ratio_names]
     assert len(ks) == 10
@@ -248,14 +249,14 @@ def test_left_right_mean_and_torso_rules(family):
     L = family.lengths[20]
     h = _projected(L, ("LUA", "RLA", "LUL"))
     h["RUA"] = h["LUA"] * 1.1
-    res = A.initial_lengths(h, family)
+    res = LN.initial_lengths(h, family)
     assert res.used == ("LUA", "LLA", "LUL")
     k = res.ratio_names.index("LLA/LUA")
     assert res.observed[k] == pytest.approx(h["RLA"] / (1.05 * h["LUA"]))
-    only_ut = A.initial_lengths({"UT": 100.0, "LUA": 90.0, "LLA": 70.0}, family)
+    only_ut = LN.initial_lengths({"UT": 100.0, "LUA": 90.0, "LLA": 70.0}, family)
     assert "UT+LT" not in only_ut.used
     assert any("LT is not" in w for w in only_ut.warnings)
-    both = A.initial_lengths({"UT+LT": 150.0, "UT": 100.0, "LUA": 90.0}, family)
+    both = LN.initial_lengths({"UT+LT": 150.0, "UT": 100.0, "LUA": 90.0}, family)
     assert both.used == ("UT+LT", "LUA")
     assert any("UT+LT length is used" in w for w in both.warnings)
 
@@ -263,10 +264,10 @@ def test_left_right_mean_and_torso_rules(family):
 @pytest.mark.parametrize("h", [{}, {"LUA": 100.0}, {"LUA": 100.0, "RUA": 101.0}, {"HD": 30.0, "NK": 40.0},
                                {"UT": 100.0, "LUA": 90.0}])
 def test_fallback_to_mean(family, h):
-    res = A.initial_lengths(h, family)
+    res = LN.initial_lengths(h, family)
     assert res.fallback
-    assert A.FALLBACK_WARNING in res.warnings
-    assert A.FALLBACK_WARNING == "fewer than two parallel segments: initial lengths are the population mean"
+    assert LN.FALLBACK_WARNING in res.warnings
+    assert LN.FALLBACK_WARNING == "fewer than two parallel segments: initial lengths are the population mean"
     np.testing.assert_allclose(res.lengths, family.population.mean)
     assert res.model_kind == "mean" and math.isnan(res.distance)
 
@@ -283,16 +284,16 @@ def test_fallback_to_mean(family, h):
 ])
 def test_bad_observations(family, h, words):
     with pytest.raises(ObservationError) as e:
-        A.initial_lengths(h, family)
+        LN.initial_lengths(h, family)
     for w in words:
         assert w in str(e.value)
 
 
 def test_bad_arguments(family):
     with pytest.raises(ObservationError, match="mapping"):
-        A.initial_lengths([("LUA", 10.0)], family)
+        LN.initial_lengths([("LUA", 10.0)], family)
     with pytest.raises(ObservationError, match="CadreFamily"):
-        A.initial_lengths({"LUA": 10.0, "LLA": 8.0}, A.load_population())
+        LN.initial_lengths({"LUA": 10.0, "LLA": 8.0}, A.load_population())
     with pytest.raises(PopulationError, match="Population"):
         A.cadre_family({"mean": 1})
     with pytest.raises(PopulationError, match="coverage"):

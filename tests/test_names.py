@@ -40,8 +40,9 @@ def test_docs_name_table_is_current():
 
 def test_left_right_warning_names_the_segments():
     from anthropose_addon.estimator import anthropometry as an
+    from anthropose_addon.estimator.lengths import initial_lengths
     fam = an.cadre_family(an.load_population("ansur2"))
     for seg, part in (("LLA", "forearm"), ("LLL", "shank"), ("LUA", "upper arm")):
-        res = an.initial_lengths({seg: 100.0, sk.mirror_name(seg): 150.0, "LUL": 200.0}, fam)
+        res = initial_lengths({seg: 100.0, sk.mirror_name(seg): 150.0, "LUL": 200.0}, fam)
         w = [x for x in res.warnings if "projected lengths differ" in x]
         assert w and w[0].startswith(f"left and right {part} ({seg} and {sk.mirror_name(seg)})"), res.warnings

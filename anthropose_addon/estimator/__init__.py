@@ -4,8 +4,8 @@ Barron & Kakadiaris, *Estimating Anthropometry and Pose from a Single
 Uncalibrated Image*, CVIU 2001.  Algorithm 2 of the paper:
 
 1. the user's clicks and parallel marks (:mod:`.formats`);
-2. initial lengths from the cadre family and the covering set
-   (:mod:`.anthropometry`, §3.4-3.5, §4.2);
+2. initial lengths, bounds and ratio bands (:mod:`.lengths`, §4.2) from the
+   cadre family and the covering set (:mod:`.anthropometry`, §3.4-3.5);
 3. initial poses from the two depth solutions of every segment, pruned by
    the joint limits (:mod:`.solver`, :mod:`.limits`, §4.4);
 4. the constrained minimisation over lengths and angles (:mod:`.solver`, §4.3).
@@ -16,9 +16,9 @@ Use :func:`estimate` (JSON in, JSON out) or ``python -m anthropose_addon.estimat
 from .errors import AnthroposeError, ObservationError, PopulationError
 from . import skeleton
 from . import anthropometry
-from .anthropometry import (POPULATIONS, CadreFamily, CoveringSet, InitialLengths, Population, RatioStats,
-                            cadre_family, covering_set, initial_lengths, length_sigma, load_population,
-                            ratio_stats)
+from .anthropometry import (POPULATIONS, CadreFamily, CoveringSet, Population, RatioStats,
+                            cadre_family, covering_set, length_sigma, load_population, ratio_stats)
+from .lengths import InitialLengths, initial_lengths
 from .limits import joint_limits
 from .formats import ESTIMATE_FORMAT, OBSERVATION_FORMAT, parse_observation
 from .api import METHODS, estimate

@@ -1,8 +1,9 @@
-"""Population statistics, cadre family, covering set and initial lengths.
+"""Population statistics, cadre family, covering set and the nearest cadre model.
 
 Barron & Kakadiaris 2001, §3.4 (cadre family), §3.5 (covering set,
-Algorithm 1) and §4.2 (initial anthropometric estimates, Step 2 of
-Algorithm 2).  Pure numpy.  Every length is in millimetres and every length
+Algorithm 1) and the Mahalanobis choice of §4.2.  Step 2 of Algorithm 2
+itself (which lengths a click measures, the bounds and bands built on
+q*) is :mod:`.lengths`, which uses these.  Pure numpy.  Every length is in millimetres and every length
 vector is in :data:`.skeleton.SEGMENTS` order (22 segments).
 
 The population statistics come from ``data/anthropometry.json``, written by
@@ -14,15 +15,14 @@ Overview
 >>> pop = load_population("ansur2")
 >>> fam = cadre_family(pop)              # 143 stick models, fam.lengths (143, 22)
 >>> cov = covering_set(fam)              # Algorithm 1, e.g. cov.names
->>> init = initial_lengths({"LUA": 120.0, "LLA": 95.0, "LUL": 150.0}, fam)
->>> init.lengths                         # (22,) mm, the selected model q*
+>>> q = nearest_model(fam, {2: 120.0, 3: 95.0, 5: 150.0}).index   # q* from Table 3 lengths LUA, LLA, LUL
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Mapping
@@ -30,18 +30,24 @@ from typing import Mapping
 import numpy as np
 
 from . import skeleton
-from .errors import ObservationError, PopulationError
+from .errors import PopulationError
 
 __all__ = [
     "POPULATIONS", "DEFAULT_POPULATION", "N_COMPONENTS", "DEFAULT_COVERAGE",
-    "TABLE3", "TABLE3_NAMES", "RATIO_PAIRS", "PAPER_COVERING_SET", "FALLBACK_WARNING",
-    "Population", "CadreFamily", "RatioTable", "CoveringSet", "RatioStats", "InitialLengths",
+    "TABLE3", "TABLE3_NAMES", "RATIO_PAIRS", "PAPER_COVERING_SET", "POPULATION_LABELS",
+    "Population", "CadreFamily", "RatioTable", "CoveringSet", "RatioStats", "NearestModel",
     "load_population", "length_sigma", "definition_sd", "cadre_family", "table3_lengths", "ratio_index",
-    "ratio_table", "ratio_selection", "covering_set", "ratio_stats", "initial_lengths",
+    "ratio_table", "ratio_selection", "covering_set", "ratio_stats", "nearest_model",
 ]
 
-#: The populations in ``data/anthropometry.json``.
-POPULATIONS: tuple[str, ...] = ("ansur2", "ansur2-male", "ansur2-female")
+#: The populations in ``data/anthropometry.json``: name -> (short label, description), for menus.
+POPULATION_LABELS: dict[str, tuple[str, str]] = {
+    "ansur2": ("ANSUR II (both sexes)", "US Army ANSUR II, men and women"),
+    "ansur2-male": ("ANSUR II men", "US Army ANSUR II, men"),
+    "ansur2-female": ("ANSUR II women", "US Army ANSUR II, women"),
+}
+#: Their names: the one list the parser, the harness's config and the add-on's menu use.
+POPULATIONS: tuple[str, ...] = tuple(POPULATION_LABELS)
 DEFAULT_POPULATION = "ansur2"
 
 #: Number of principal components kept for the cadre family (§3.4).
@@ -63,8 +69,6 @@ RATIO_PAIRS: tuple[tuple[int, int], ...] = tuple(
 
 #: The covering set printed in §3.5 (with the orientation of §3.5/Table 5).
 PAPER_COVERING_SET: tuple[str, ...] = ("LC/(UT+LT)", "LLA/LUA", "LHP/LUA", "LF/LUL", "LF/LLL")
-
-FALLBACK_WARNING = "fewer than two parallel segments: initial lengths are the population mean"
 
 _DATA_FILE = "anthropometry.json"
 _SEG_INDEX = {s: i for i, s in enumerate(skeleton.SEGMENT_NAMES)}
@@ -657,179 +661,71 @@ def ratio_stats(family: CadreFamily, names=None) -> RatioStats:
 
 
 # ---------------------------------------------------------------------------
-# Initial lengths (§4.2)
+# The nearest cadre model (§4.2)
 # ---------------------------------------------------------------------------
 
 @dataclass(frozen=True, eq=False)
-class InitialLengths:
-    """Result of Step 2 of Algorithm 2 (§4.2).
+class NearestModel:
+    """The cadre model whose ratios are nearest, by Mahalanobis distance, to observed ones.
 
     Attributes
     ----------
-    model_index : int
-        q* (0-based index into ``family.lengths``); the mean model (0) on fallback.
-    model_kind : str
-        ``"mean"``, ``"axial"`` or ``"corner"``.
-    lengths : ndarray, shape (22,)
-        Initial segment lengths in mm (the lengths of model q*).
-    used : tuple of str
-        Table 3 lengths that had a projected length (e.g. ``("UT+LT", "LUA")``).
+    index : int
+        q* (0-based index into ``family.lengths``).
     ratio_names : tuple of str, length |K|
-        Ratios s_k formed from them, ``"num/den"`` as in :class:`RatioTable`.
+        The ratios compared, ``"num/den"`` as in :class:`RatioTable`.
     observed : ndarray, shape (|K|,)
-        s_k from the projected lengths.
+        s_k, the ratios of the given lengths.
     model_ratios : ndarray, shape (|K|,)
         r_{k,q*}.
     distance : float
-        The minimised Mahalanobis form; NaN on fallback.
-    warnings : tuple of str
-    fallback : bool
-        True when fewer than two Table 3 lengths were usable.
+        The minimised Mahalanobis form.
     """
 
-    model_index: int
-    model_kind: str
-    lengths: np.ndarray
-    used: tuple[str, ...]
+    index: int
     ratio_names: tuple[str, ...]
     observed: np.ndarray
     model_ratios: np.ndarray
     distance: float
-    warnings: tuple[str, ...] = field(default_factory=tuple)
-    fallback: bool = False
 
 
-_VALID_KEYS = skeleton.SEGMENT_NAMES + ("UT+LT",)
-_TABLE3_OF = {s: t for t, segs in enumerate(TABLE3) if len(segs) == 1 for s in segs}
-
-
-def _check_projected(projected) -> dict[str, float]:
-    if not isinstance(projected, Mapping):
-        raise ObservationError(
-            "parallel segments must be a mapping {segment id: projected length in pixels}, "
-            f"e.g. {{'LUA': 120.0}}; got {type(projected).__name__}")
-    out = {}
-    for key, val in projected.items():
-        if not isinstance(key, str) or key not in _VALID_KEYS:
-            raise ObservationError(
-                f"unknown segment {key!r} marked as parallel to the image plane: "
-                f"use one of {', '.join(_VALID_KEYS)}")
-        try:
-            h = float(val)
-        except (TypeError, ValueError):
-            raise ObservationError(
-                f"projected length of {key} is {val!r}, not a number: give its image length in pixels") from None
-        if not math.isfinite(h):
-            raise ObservationError(
-                f"projected length of {key} is {h}: give a finite image length in pixels "
-                "(check that both end landmarks were clicked)")
-        if h <= 0:
-            raise ObservationError(
-                f"projected length of {key} is {h:g} px: it must be positive; unmark the segment "
-                "or fix its end landmarks (they coincide or are swapped)")
-        out[key] = h
-    return out
-
-
-def initial_lengths(projected: Mapping[str, float], family: CadreFamily, *,
-                    ridge: float = 0.1) -> InitialLengths:
-    """Initial anthropometric estimate q* of §4.2 (Step 2 of Algorithm 2).
+def nearest_model(family: CadreFamily, lengths: Mapping[int, float], *, ridge: float = 0.1) -> NearestModel:
+    """q* = argmin_q of the Mahalanobis form of §4.2 over the cadre family.
 
     Parameters
     ----------
-    projected : mapping of str to float
-        Segment id -> projected image length h_i (pixels) of the segments the
-        user marked as nearly parallel to the image plane.  Ids are those of
-        :data:`.skeleton.SEGMENT_NAMES`, plus ``"UT+LT"`` for a whole torso.
-        Right segments stand for their left type (Table 3 uses the left
-        side); when both sides are marked their mean is used.  ``UT+LT`` is
-        usable when it is given directly or when both ``UT`` and ``LT`` are
-        marked (h = h_UT + h_LT).  Segments outside Table 3 (HD, NK, eyes,
-        hands) are ignored with a warning.
     family : CadreFamily
+    lengths : mapping of int to float
+        0-based Table 3 index -> a length (any unit; only ratios are used), at least two.
     ridge : float
-        Relative shrinkage added to the ratio covariance O before
-        inversion, ``O + ridge * mean(diag O) * I`` (``ridge=0`` is the
-        paper's form exactly).  The p(p-1)/2 ratios of p lengths have only
-        p - 1 degrees of freedom, so O is near-singular when p >= 3 and its
-        exact inverse is dominated by tiny curvature directions: with 2 %
-        noise on seven projected lengths, ``ridge=1e-9`` picks models whose
-        proportions are 6.3 % off (worse than the mean's 5.4 %), the
-        default 0.1 gives 2.2 % (docs/anthropometry.md).  Any ridge keeps
-        the exact-match minimum (distance 0) unchanged.
+        Relative shrinkage added to the ratio covariance O before inversion,
+        ``O + ridge * mean(diag O) * I`` (``ridge=0`` is the paper's form
+        exactly).  The p(p-1)/2 ratios of p lengths have only p - 1 degrees
+        of freedom, so O is near-singular when p >= 3 and its exact inverse
+        is dominated by tiny curvature directions: with 2 % noise on seven
+        projected lengths, ``ridge=1e-9`` picks models whose proportions are
+        6.3 % off (worse than the mean's 5.4 %), the default 0.1 gives 2.2 %
+        (docs/anthropometry.md).  Any ridge keeps the exact-match minimum
+        (distance 0) unchanged.
 
     Returns
     -------
-    InitialLengths
+    NearestModel
 
     Notes
     -----
-    With I the usable Table 3 lengths and K the ratios among them,
-    s_k = h_m / h_n oriented like r_k (smaller population mean over larger),
-    and
+    With K the ratios among the given lengths, s_k = h_m / h_n oriented like
+    r_k (smaller population mean over larger), and
 
     q* = argmin_q sum_{k in K} (r_{k,q} - s_k) sum_{j in K} v_kj (r_{j,q} - s_j),
     [v_kj] = O^-1,
 
     O the covariance of {r_{k,q}} over the family (§4.2).  Ties go to the
-    lowest q.  With fewer than two usable lengths the population mean is
-    returned with :data:`FALLBACK_WARNING`.
-
-    Raises
-    ------
-    ObservationError
-        Unknown segment id, non-numeric, NaN/inf, zero or negative length.
+    lowest q.
     """
-    if not isinstance(family, CadreFamily):
-        raise ObservationError(
-            f"initial_lengths needs a CadreFamily (cadre_family(load_population(...))), not {type(family).__name__}")
-    h = _check_projected(projected)
-    warnings: list[str] = []
-
-    sums: dict[int, list[float]] = {}
-    ignored = []
-    for key, val in h.items():
-        if key == "UT+LT" or key in ("UT", "LT"):
-            continue
-        left = skeleton.mirror_name(key) if key.startswith("R") else key
-        if left in _TABLE3_OF:
-            sums.setdefault(_TABLE3_OF[left], []).append(val)
-        else:
-            ignored.append(key)
-    if "UT+LT" in h:
-        sums[0] = [h["UT+LT"]]
-        if "UT" in h or "LT" in h:
-            warnings.append("both UT+LT and UT/LT were marked: the UT+LT length is used")
-    elif "UT" in h and "LT" in h:
-        sums[0] = [h["UT"] + h["LT"]]
-    elif "UT" in h or "LT" in h:
-        one = "UT" if "UT" in h else "LT"
-        warnings.append(f"{one} is marked parallel but {'LT' if one == 'UT' else 'UT'} is not: "
-                        "the torso (UT+LT) needs both and is not used")
-    if ignored:
-        warnings.append(f"segments not used for initial lengths (not in Table 3): {', '.join(sorted(ignored))}")
-    for t, vals in sums.items():
-        if len(vals) > 1:
-            a, b = min(vals), max(vals)
-            if b > 1.25 * a:
-                warnings.append(f"left and right {skeleton.segment_part(TABLE3[t][0])[0]} ({TABLE3_NAMES[t]} and "
-                                f"{skeleton.mirror_name(TABLE3_NAMES[t])}) projected lengths differ by "
-                                f"{100 * (b / a - 1):.0f}%: their mean is used")
-    hbar = {t: float(np.mean(v)) for t, v in sums.items()}
-    used_t = sorted(hbar)
-    used = tuple(TABLE3_NAMES[t] for t in used_t)
-
     T = ratio_table(family)
-    if len(used_t) < 2:
-        warnings.append(FALLBACK_WARNING)
-        q = 0
-        return InitialLengths(model_index=q, model_kind=family.kinds[q],
-                              lengths=np.array(family.lengths[q]), used=used, ratio_names=(),
-                              observed=np.zeros(0), model_ratios=np.zeros(0), distance=float("nan"),
-                              warnings=tuple(warnings), fallback=True)
-
-    ks = [k for k, (m, n) in enumerate(RATIO_PAIRS) if (m - 1) in hbar and (n - 1) in hbar]
-    s = np.array([hbar[T.numerator[k]] / hbar[T.denominator[k]] for k in ks])
+    ks = [k for k, (m, n) in enumerate(RATIO_PAIRS) if (m - 1) in lengths and (n - 1) in lengths]
+    s = np.array([lengths[T.numerator[k]] / lengths[T.denominator[k]] for k in ks])
     R = T.values[:, ks]                                         # (n_models, |K|)
     D0 = R - R.mean(axis=0)
     O = D0.T @ D0 / R.shape[0]
@@ -838,8 +734,5 @@ def initial_lengths(projected: Mapping[str, float], family: CadreFamily, *,
     D = R - s
     dist = np.einsum("qk,kj,qj->q", D, Vinv, D)
     q = int(np.flatnonzero(dist <= dist.min() * (1 + 1e-12) + 1e-300)[0])
-    return InitialLengths(model_index=q, model_kind=family.kinds[q],
-                          lengths=np.array(family.lengths[q]), used=used,
-                          ratio_names=tuple(T.names[k] for k in ks), observed=s,
-                          model_ratios=R[q].copy(), distance=float(dist[q]),
-                          warnings=tuple(warnings), fallback=False)
+    return NearestModel(index=q, ratio_names=tuple(T.names[k] for k in ks), observed=s,
+                        model_ratios=R[q].copy(), distance=float(dist[q]))

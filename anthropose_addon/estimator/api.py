@@ -1,7 +1,8 @@
 """``estimate()``: Algorithm 2 of the paper from a JSON-shaped observation.
 
 Step 1 (the clicks) comes in the observation; Step 2 is
-:func:`.anthropometry.initial_lengths`; Steps 3-4 are :mod:`.solver`.
+:func:`.lengths.initial_estimate`; Steps 3-4 are :mod:`.solver`.  What each
+method does differently is its :class:`.methods.MethodPolicy`.
 """
 
 from __future__ import annotations
@@ -9,18 +10,18 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from functools import lru_cache
 
 import numpy as np
 
-from . import anthropometry as an
+from . import lengths as ln
 from . import skeleton as sk
 from . import solver as so
 from .errors import AnthroposeError, ObservationError
 from .fileio import first_non_finite
-from .formats import ESTIMATE_FORMAT, Observation, parse_observation, projected_length
+from .formats import ESTIMATE_FORMAT, Observation, parse_observation
 from .kinematics import KINEMATICS as KIN
 from .limits import joint_limits
+from .methods import METHODS, policy
 
 __all__ = ["estimate", "check_options", "METHODS", "MIN_SITES"]
 
@@ -52,13 +53,6 @@ class _SingleThreadBLAS:
             self._ctx.restore_original_limits()
         return False
 
-#: ``paper``: the full pipeline.  ``unconstrained``: the same minimisation
-#: from the population mean without the anthropometric constraints (no cadre
-#: selection, no ratio bands, lengths free within x0.6..x1.65).  ``taylor``:
-#: Taylor 2000: known (population-mean) lengths, the minimum feasible scale,
-#: every depth-sign combination, no optimisation.
-METHODS = ("paper", "unconstrained", "taylor")
-
 #: Fewer clicked sites than this cannot fix a scale, a rotation and a pose.
 MIN_SITES = 3
 
@@ -66,52 +60,9 @@ _DEFAULTS = dict(method="paper", max_hypotheses=8, length_sigmas=2.0, ratio_sigm
                  max_candidates=8, max_iter=40, warm_start=None, limit_margin_deg=0.0,
                  proportion_prior=1.0)
 
-
-@lru_cache(maxsize=None)
-def _statistics(population: str):
-    pop = an.load_population(population)
-    family = an.cadre_family(pop)
-    cover = an.covering_set(family)
-    stats = an.ratio_stats(family, cover.names)
-    rel_sd = an.length_sigma(pop) / pop.mean
-    return pop, family, cover, stats, rel_sd, _proportion_prior(pop)
-
-
-def _proportion_prior(pop, n_samples=20000, seed=0):
-    """Mean and whitening matrix of log(L_type / stature) over the population.
-
-    The proportions are a nonlinear function of the lengths, so their
-    statistics are taken from a (seeded) sample of the population's
-    Gaussian.  13 proportions of one stature have 12 degrees of freedom;
-    the whitening keeps the 12 non-degenerate principal directions, so the
-    squared prior distance of a person is chi-square with 12 dof.
-    """
-    rng = np.random.default_rng(seed)
-    # The person's lengths vary (the survey's covariance) and so does where each site is clicked
-    # (the definition SD of each segment's two ends, anthropometry.definition_sd): both widen the prior.
-    cov = np.asarray(pop.cov, float) + np.diag(an.definition_sd(pop) ** 2)
-    L = rng.multivariate_normal(np.asarray(pop.mean, float), cov, n_samples)
-    L = L[(L > 0).all(axis=1)]
-    first = so.FIRST_OF_TYPE
-    rel = np.log(L[:, first]) - np.log(sk.model_stature(L))[:, None]
-    mu = rel.mean(axis=0)
-    lam, V = np.linalg.eigh(np.cov(rel, rowvar=False))
-    keep = lam > 1e-6 * lam.max()
-    W = (V[:, keep] / np.sqrt(lam[keep])).T               # (12, 13): W^T W = pinv(cov)
-    return mu, W
-
-
-_TYPE_OF = {seg: t for t, (_, segs) in enumerate(sk.LENGTH_TYPES) for seg in segs}
-
-
-def _type_values(per_segment):
-    """One value per length type (its first segment's)."""
-    return np.array([per_segment[sk.segment_index(segs[0])] for _, segs in sk.LENGTH_TYPES])
-
-
-def _ratio_value(L, num, den):
-    idx = {s: i for i, s in enumerate(sk.SEGMENT_NAMES)}
-    return float(sum(L[idx[s]] for s in num) / sum(L[idx[s]] for s in den))
+# Step 2's helpers under the names the rest of this module (and the solver's callers) use.
+_type_values = ln.type_values
+_ratio_value = ln.ratio_value
 
 
 #: Allowed range of each numeric option: (integer?, lowest, highest).
@@ -160,57 +111,27 @@ def _check_output(est: dict) -> dict:
 
 
 def _build_problem(obs: Observation, o, warnings):
-    pop, family, cover, stats, rel_sd, (prior_mu, prior_W) = _statistics(obs.population)
-    method = o["method"]
-    cadre = None
-    observed = np.zeros(len(sk.LENGTH_TYPES), dtype=bool)   # length types Step 2 measured
-    if method == "paper":
-        projected = {seg: projected_length(obs.landmarks, seg) for seg in obs.parallel}
-        init = an.initial_lengths(projected, family)
-        warnings.extend(init.warnings)
-        cadre = {"index": int(init.model_index), "kind": init.model_kind,
-                 "distance": None if not math.isfinite(init.distance) else float(init.distance),
-                 "ratios_used": list(init.ratio_names)}
-        if not init.fallback:
-            for name in init.used:
-                for seg in name.split("+"):
-                    observed[_TYPE_OF[seg]] = True
-        # q* is one of 143 extreme-but-plausible bodies; in the directions the marked segments did
-        # not measure, its lengths are arbitrary extremes.  Keep q*'s lengths where Step 2 measured
-        # them and the population mean elsewhere.
-        seg_obs = observed[so.KIN.type_of_segment]
-        L_mm = np.where(seg_obs, np.asarray(init.lengths, dtype=float), np.asarray(pop.mean, dtype=float))
-    else:
-        L_mm = np.asarray(pop.mean, dtype=float)
-    L0 = L_mm / sk.model_stature(L_mm)
-    base = np.log(_type_values(L0))
-    if method == "paper":
-        # the paper's l_j - sigma_j <= l_j <= l_j + sigma_j, widened to length_sigmas; 3 sigma where unmeasured
-        half = np.where(observed, o["length_sigmas"], 3.0) * _type_values(rel_sd)
-    else:
-        half = np.full(len(base), 0.5)
-    log_bounds = np.column_stack([base - half, base + half])
+    """Step 2 (:func:`.lengths.initial_estimate`) and the joint limits as a :class:`.solver.Problem`.
+
+    Returns ``(problem, covering set, covering-ratio statistics, cadre info)``; Step 2's warnings
+    are appended to ``warnings``.
+    """
+    pol = policy(o["method"])
+    s2 = ln.initial_estimate(obs, pol, length_sigmas=o["length_sigmas"], ratio_sigmas=o["ratio_sigmas"],
+                             proportion_weight=o["proportion_prior"])
+    warnings.extend(s2.warnings)
     lim = joint_limits()
     margin = math.radians(o["limit_margin_deg"])
-    limits = np.column_stack([lim.lower - margin, lim.upper + margin])
-    ratios = []
-    if method == "paper":
-        idx = {s_: i for i, s_ in enumerate(sk.SEGMENT_NAMES)}
-        for name, num, den, mu, sd in zip(stats.names, stats.numerators, stats.denominators, stats.mean, stats.sd):
-            r0 = _ratio_value(L0, num, den)
-            measured = all(observed[_TYPE_OF[x]] for x in num + den)
-            band = (o["ratio_sigmas"] if measured else 3.0) * sd / mu
-            ratios.append(([idx[x] for x in num], [idx[x] for x in den], math.log(r0) - band, math.log(r0) + band))
-    prob = so.Problem(sites=obs.sites, uv=np.array([obs.landmarks[s] for s in obs.sites]), lengths0=L0,
-                      log_bounds=log_bounds, limits=limits, ratios=ratios, forced=dict(obs.depth),
-                      parallel=tuple(obs.parallel),
-                      proportion_mean=prior_mu, proportion_whiten=prior_W,
-                      proportion_weight=o["proportion_prior"] if method == "paper" else 0.0,
+    prob = so.Problem(sites=obs.sites, uv=np.array([obs.landmarks[s] for s in obs.sites]), lengths0=s2.lengths0,
+                      log_bounds=s2.log_bounds, limits=np.column_stack([lim.lower - margin, lim.upper + margin]),
+                      ratios=s2.ratios, forced=dict(obs.depth), parallel=tuple(obs.parallel),
+                      proportion_mean=s2.proportion_mean, proportion_whiten=s2.proportion_whiten,
+                      proportion_weight=s2.proportion_weight,
                       # the baselines stay the paper's objective: no pose-prior pull
-                      pose_prior_fit=so.POSE_PRIOR_FIT if method == "paper" else 0.0,
-                      flat_weight=so.FLAT_WEIGHT if method == "paper" else 0.0,
-                      parallel_weight=so.PARALLEL_WEIGHT if method == "paper" else 0.0)
-    return prob, cover, stats, cadre
+                      pose_prior_fit=so.POSE_PRIOR_FIT if pol.priors else 0.0,
+                      flat_weight=so.FLAT_WEIGHT if pol.priors else 0.0,
+                      parallel_weight=so.PARALLEL_WEIGHT if pol.priors else 0.0)
+    return prob, s2.covering, s2.ratio_stats, s2.cadre
 
 
 def _check_geometry(obs: Observation, warnings):
@@ -344,9 +265,9 @@ def _solve(prob, obs, o, s0):
         # The mirrored limb was out of reach from the previous pose: search again from scratch with the
         # forced signs (slower, but the flip the artist asked for is found whenever the limits allow it).
         prob = dataclasses.replace(prob, lengths0=prob_lengths0)
+    pol = policy(o["method"])
     return so.solve(prob, s0, max_hypotheses=o["max_hypotheses"], max_candidates=o["max_candidates"],
-                    optimise=o["method"] != "taylor", free_lengths=o["method"] != "taylor",
-                    max_iter=o["max_iter"])
+                    optimise=pol.optimise, free_lengths=pol.optimise, max_iter=o["max_iter"])
 
 
 def estimate(observation, **options) -> dict:
@@ -386,10 +307,11 @@ def estimate(observation, **options) -> dict:
     warnings = list(obs.warnings)
     _check_geometry(obs, warnings)
     prob, cover, stats, cadre = _build_problem(obs, o, warnings)
+    pol = policy(o["method"])
     s0, s_min = so.initial_scale(prob, obs.parallel)
-    if o["method"] == "taylor":
+    if pol.minimum_scale:
         s0 = s_min
-    if o["method"] == "paper":
+    if pol.priors:
         prob.robust_px = so.ROBUST_FRACTION * s0     # s0: the person's height in pixels, roughly
     with _SingleThreadBLAS():
         hyps = _solve(prob, obs, o, s0)
