@@ -43,10 +43,9 @@ _ROOTS = ("sp", "wt", "lh", "rh")
 
 def site_tree() -> dict[str, set[str]]:
     """The skeleton as an undirected tree over its sites, lc/rc folded into sp (22 segments, 23 sites)."""
-    canon = lambda site: sk.COINCIDENT_SITES.get(site, site)
     adj: dict[str, set[str]] = {}
     for s in sk.SEGMENTS:
-        a, b = canon(s.proximal), canon(s.distal)
+        a, b = sk.segment_sites(s.id)
         adj.setdefault(a, set()).add(b)
         adj.setdefault(b, set()).add(a)
     return adj

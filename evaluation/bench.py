@@ -176,7 +176,7 @@ def click_sets(name: str, available) -> list[str]:
             raise ValueError(f"the skeleton supplies no {missing} for the LSP click set")
         return list(LSP_JOINT_SITES)
     if name == "full":
-        return [s for s in sk.SITES if s in available and s not in ("pv", "lc", "rc")]
+        return [s for s in sk.CLICKABLE_SITES if s in available]
     raise ValueError(f"unknown click set {name!r}")
 
 

@@ -15,14 +15,19 @@ import re
 import tomllib
 from pathlib import Path
 
+from anthropose_addon.estimator import skeleton
+from anthropose_addon.estimator.anthropometry import POPULATIONS
+from anthropose_addon.estimator.methods import METHODS
+
+from .anchors import ANCHORS
+
 __all__ = ["ConfigError", "SCHEMA", "load_config", "validate", "missing_data", "config_hash", "REPO"]
 
 REPO = Path(__file__).resolve().parents[1]
 
-METHODS = ("paper", "taylor", "unconstrained")
-#: Reference answers computed in the harness (evaluation/anchors.py), scored beside the methods.
-ANCHORS = ("flat", "taylor_true_signs", "taylor_true_signs_lengths")
-POPULATIONS = ("ansur2", "ansur2-male", "ansur2-female")
+# The estimator's methods and populations, and the harness's reference answers (evaluation/anchors.py),
+# each listed once where it is defined.
+__all__ += ["METHODS", "ANCHORS", "POPULATIONS"]
 
 
 _NAME_RE = re.compile(r"[A-Za-z0-9_. -]{1,100}")
@@ -91,17 +96,15 @@ def _noise(v):
 
 
 def _sites(v):
-    from anthropose_addon.estimator import skeleton
     for s in v:
         if s not in skeleton.SITES:
             return f"unknown site {s!r}"
-        if s in ("pv", "lc", "rc"):
+        if s not in skeleton.CLICKABLE_SITES:
             return f"site {s!r} cannot be clicked (pv is not a landmark; lc/rc sit at sp: give sp)"
     return None
 
 
 def _segments(v):
-    from anthropose_addon.estimator import skeleton
     for s in v:
         if s not in skeleton.SEGMENT_NAMES:
             return f"unknown segment {s!r}"
@@ -322,7 +325,7 @@ def validate(raw: dict, name: str = "config", check_data: bool = True) -> dict:
         raise ConfigError(f"'render.images' ({cfg['render']['images']}) exceeds 'trials' ({cfg['trials']})")
     for k in ("sites", "never_occlude"):
         for s in cfg["observation"][k]:
-            if s in ("lc", "rc", "pv"):
+            if s in skeleton.SITES and s not in skeleton.CLICKABLE_SITES:
                 raise ConfigError(f"'observation.{k}' cannot contain {s!r}")
     if cfg["poses"]["split"] and cfg["poses"]["clips"]:
         raise ConfigError("give 'poses.clips' or 'poses.split', not both")

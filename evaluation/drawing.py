@@ -14,9 +14,7 @@ def landmark_colors(landmarks, parallel) -> dict[str, str]:
     """Green for the end sites of parallel-marked segments, blue for the rest (the paper's figures)."""
     green = set()
     for seg in parallel:
-        s = sk.segment(seg)
-        for site in (s.proximal, s.distal):
-            green.add(sk.COINCIDENT_SITES.get(site, site))
+        green.update(sk.segment_sites(seg))
     return {n: (GREEN if n in green else BLUE) for n in landmarks}
 
 

@@ -206,9 +206,7 @@ SIGN_TOLERANCE_DEG = 10.0
 
 def segment_ends(seg: str) -> tuple[str, str]:
     """The clickable sites at the two ends of a segment (lc/rc sit at sp)."""
-    s = sk.segment(seg)
-    canon = lambda site: sk.COINCIDENT_SITES.get(site, site)
-    return canon(s.proximal), canon(s.distal)
+    return sk.segment_sites(seg)
 
 
 def clicked_segments(clicked) -> list[str]:

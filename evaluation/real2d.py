@@ -50,7 +50,7 @@ def _parallel(lm: dict, mean_mm, threshold_deg: float) -> list[str]:
     m = dict(zip(sk.SEGMENT_NAMES, mean_mm))
     h = {}
     for s in sk.SEGMENTS:
-        a, b = sk.COINCIDENT_SITES.get(s.proximal, s.proximal), sk.COINCIDENT_SITES.get(s.distal, s.distal)
+        a, b = sk.segment_sites(s.id)
         if a in lm and b in lm and a != b:
             h[s.id] = float(np.linalg.norm(np.asarray(lm[b]) - np.asarray(lm[a]))) / m[s.id]
     limbs = [h[s] for s in LIMB_SEGMENTS if s in h]

@@ -105,7 +105,7 @@ _EXEMPT = ({"LT", "LUL"}, {"LT", "RUL"})
 
 def _capsule_pairs():
     segs = [s for s in sk.SEGMENTS if s.id in CAPSULE_RADIUS]
-    canon = lambda site: sk.COINCIDENT_SITES.get(site, site)
+    canon = sk.canonical_site
     pairs = []
     for a in range(len(segs)):
         for b in range(a + 1, len(segs)):
@@ -257,7 +257,7 @@ def clickable_sites(sites=None) -> list[str]:
     """Sites a user can click: the paper's 23 minus lc/rc (they sit at sp) plus the vertex, unless listed."""
     if sites:
         return list(sites)
-    return [s for s in sk.SITES if s not in ("lc", "rc", "pv")]
+    return list(sk.CLICKABLE_SITES)
 
 
 def simulate_clicks(uv_true: dict, rng, noise_px: float, occlusion: float, never_occlude=("wt",),
@@ -344,7 +344,7 @@ def parallel_segments(sites_cam, clicked, threshold_deg: float, eligible=None) -
 
     ``sites_cam``: (25, 3) in :data:`skeleton.SITES` order, or a dict site -> (3,) (a real skeleton's sites).
     """
-    canon = lambda site: sk.COINCIDENT_SITES.get(site, site)
+    canon = sk.canonical_site
     if isinstance(sites_cam, dict):
         pos = {n: np.asarray(p, float) for n, p in sites_cam.items()}
         sites_cam = np.array([pos.get(canon(n), np.full(3, np.nan)) for n in sk.SITES])

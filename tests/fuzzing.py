@@ -29,7 +29,7 @@ from anthropose_addon.estimator import AnthroposeError, estimate  # noqa: E402
 from anthropose_addon.estimator import kinematics, limits, skeleton as sk  # noqa: E402
 from anthropose_addon.estimator.fileio import first_non_finite  # noqa: E402
 
-CLICKABLE = [s for s in sk.SITES if s not in ("pv", "lc", "rc")]
+CLICKABLE = list(sk.CLICKABLE_SITES)
 BAD_NUMBERS = [float("nan"), float("inf"), -float("inf"), 1e300, -1e300, 10 ** 400, -(10 ** 30), True, False, None,
                "12", "", [], {}, [1, 2], 1e-300, 0, -5, 1e6, 1e7, 2 ** 63, 5e-324, 0.5]
 BAD_VALUES = BAD_NUMBERS + ["LUA", "toward", ["LUA"], {"LUA": "toward"}, {"width": 10}, -1, 3.5]

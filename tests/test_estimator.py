@@ -38,14 +38,14 @@ def synthetic(seed, frac=0.4, noise=0.0, scale=500.0, parallel_deg=10.0, sites=N
     R = _rot([1, 0, 0], rng.uniform(-0.3, 0.3)) @ _rot([0, 1, 0], rng.uniform(-np.pi, np.pi))
     P = kin.forward(L, th, R)
     uv = np.column_stack([500 + scale * P[:, 0], 500 - scale * P[:, 1]]) + rng.normal(0, noise, (len(sk.SITES), 2))
-    keep = sites or [s for s in sk.SITES if s not in ("pv", "lc", "rc")]
+    keep = sites or list(sk.CLICKABLE_SITES)
     lm = {s: uv[sk.site_index(s)].tolist() for s in keep}
     par = []
     for i, seg in enumerate(sk.SEGMENTS):
         if seg.id in ("LHP", "RHP", "LY", "RY", "LT"):
             continue
         d = P[kin.KINEMATICS.distal[i]] - P[kin.KINEMATICS.proximal[i]]
-        ends = ("sp" if seg.proximal in ("lc", "rc") else seg.proximal, seg.distal)
+        ends = sk.segment_sites(seg.id)
         if all(e in lm for e in ends) and abs(d[2]) < math.sin(math.radians(parallel_deg)) * np.linalg.norm(d):
             par.append(seg.id)
     return {"landmarks": lm, "parallel": par, "image": {"width": 1000, "height": 1000}}, L, th, P, R, q

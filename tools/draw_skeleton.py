@@ -130,7 +130,7 @@ def draw(out: Path = PNG) -> Path:
             ax.annotate(seg.id, (m[h], m[1]), xytext=(dx, dy), textcoords="offset points", fontsize=7,
                         color=col, style="italic", va="center", zorder=4,
                         ha="center" if dx == 0 else ("left" if dx > 0 else "right"))
-        shown = [s for s in sk.SITES if s not in ("lc", "rc") and not (h == 2 and (s[0] == "r" or s == "pv"))]
+        shown = [s for s in sk.SITES if s not in sk.COINCIDENT_SITES and not (h == 2 and (s[0] == "r" or s == "pv"))]
         for s in shown:
             p = P[ix(s)]
             ax.plot(p[h], p[1], "o", ms=4, color="black", zorder=3)

@@ -35,7 +35,7 @@ def region_to_photo(x, y, rect, size):
 
 
 def _site_key(s):
-    return skeleton.COINCIDENT_SITES.get(s, s)
+    return skeleton.canonical_site(s)
 
 
 def build_geometry(landmarks: dict, parallel, rect, size, active_site: str | None = None,

@@ -11,14 +11,16 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        PointerProperty, StringProperty)
 
 from ..estimator import skeleton
+from ..estimator.anthropometry import DEFAULT_POPULATION, POPULATION_LABELS
 
-#: Clickable sites in the guided order (lc/rc sit at sp; pv is not a landmark).
+#: The clickable sites (:data:`skeleton.CLICKABLE_SITES`) in the order Place Landmarks asks for them:
+#: head down, then each limb from the body outward.
 GUIDED_ORDER = ("vx", "ly", "ry", "at", "sp", "wt",
                 "ls", "le", "lw", "lhd", "rs", "re", "rw", "rhd",
                 "lh", "lk", "la", "lf", "rh", "rk", "ra", "rf")
-POPULATIONS = (("ansur2", "ANSUR II (both sexes)", "US Army ANSUR II, men and women"),
-               ("ansur2-male", "ANSUR II men", "US Army ANSUR II, men"),
-               ("ansur2-female", "ANSUR II women", "US Army ANSUR II, women"))
+assert sorted(GUIDED_ORDER) == sorted(skeleton.CLICKABLE_SITES), "GUIDED_ORDER must order the clickable sites"
+#: The Population menu: the estimator's populations with their labels.
+POPULATIONS = tuple((name, label, desc) for name, (label, desc) in POPULATION_LABELS.items())
 
 
 def _on_stature(self, context):
@@ -107,7 +109,7 @@ class AnthroposeSettings(bpy.types.PropertyGroup):
     stature: FloatProperty(name="Stature", default=1.75, min=0.3, max=3.0, unit="LENGTH",
                            description="Standing height of the rig (the photo fixes proportions only)",
                            update=_on_stature)
-    population: EnumProperty(name="Population", items=POPULATIONS, default="ansur2")
+    population: EnumProperty(name="Population", items=POPULATIONS, default=DEFAULT_POPULATION)
     estimate_json: StringProperty(name="Estimate", description="The last estimate (anthropose.estimate/1)")
     hypotheses: CollectionProperty(type=AnthroposeHypothesis)
     hypothesis_index: IntProperty(name="Hypothesis", default=0, min=0, update=_on_hypothesis)

@@ -18,7 +18,6 @@ from ..estimator.errors import AnthroposeError
 from . import props
 
 RIG_NAME = "Anthropose Rig"
-MIN_LANDMARKS = 3  # the estimator's own minimum (api.MIN_SITES)
 
 
 class UserError(Exception):
@@ -145,20 +144,21 @@ def image_size(settings):
     return int(max(xs) * 1.2) + 1, int(max(ys) * 1.2) + 1
 
 
-def check_ready(settings):
+def check_ready(settings) -> formats.Observation:
+    """The scene's observation as the estimator parses it; UserError with the parser's message if it is refused.
+
+    The estimator's own parser and minimum (``formats.parse_observation``, ``formats.MIN_SITES``) decide, so
+    the add-on refuses exactly what an estimate would, with the same words; only the count gets an artist's
+    hint (where to place more).
+    """
     n = sum(1 for lm in settings.landmarks if lm.placed)
-    if n < MIN_LANDMARKS:
-        raise UserError(f"only {n} landmark(s) placed; place at least {MIN_LANDMARKS} (Place Landmarks, or "
+    if n < formats.MIN_SITES:
+        raise UserError(f"only {n} landmark(s) placed; place at least {formats.MIN_SITES} (Place Landmarks, or "
                         f"Import Landmarks) - more sites give a better estimate")
-    placed = {lm.site for lm in settings.landmarks if lm.placed}
-    for sg in settings.segments:
-        if sg.parallel:
-            seg = skeleton.segment(sg.segment)
-            ends = [skeleton.COINCIDENT_SITES.get(s, s) for s in (seg.proximal, seg.distal)]
-            missing = [e for e in ends if e not in placed and e != "pv"]
-            if missing:
-                raise UserError(f"segment {sg.segment} is marked parallel but its site(s) {', '.join(missing)} "
-                                f"are not placed: place them or clear the mark")
+    try:
+        return formats.parse_observation(observation_from_settings(settings))
+    except AnthroposeError as e:
+        raise UserError(str(e)) from None
 
 
 # --- estimator ------------------------------------------------------------------

@@ -18,7 +18,7 @@ from . import skeleton as sk
 from . import solver as so
 from .errors import AnthroposeError, ObservationError
 from .fileio import first_non_finite
-from .formats import ESTIMATE_FORMAT, Observation, parse_observation
+from .formats import ESTIMATE_FORMAT, MIN_SITES, Observation, parse_observation
 from .kinematics import KINEMATICS as KIN
 from .limits import joint_limits
 from .methods import METHODS, policy
@@ -52,9 +52,6 @@ class _SingleThreadBLAS:
         if self._ctx is not None:
             self._ctx.restore_original_limits()
         return False
-
-#: Fewer clicked sites than this cannot fix a scale, a rotation and a pose.
-MIN_SITES = 3
 
 _DEFAULTS = dict(method="paper", max_hypotheses=8, length_sigmas=2.0, ratio_sigmas=2.0,
                  max_candidates=8, max_iter=40, warm_start=None, limit_margin_deg=0.0,

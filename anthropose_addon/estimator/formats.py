@@ -14,20 +14,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import skeleton as sk
+from .anthropometry import DEFAULT_POPULATION, POPULATIONS
 from .errors import ObservationError
 # Defined in keypoints.py (the one home of the other tools' keypoint formats); re-exported for existing imports.
 from .keypoints import COCO_KEYPOINT_SITES, LSP_JOINT_SITES, landmarks_from_coco  # noqa: F401
 
 __all__ = ["OBSERVATION_FORMAT", "ESTIMATE_FORMAT", "Observation", "parse_observation",
            "observation_to_dict", "CLICKABLE_SITES", "POPULATION_NAMES",
-           "parallel_ends", "projected_length", "landmarks_outside", "MAX_COORD_PX", "MAX_IMAGE_SIDE", "COCO_KEYPOINT_SITES", "LSP_JOINT_SITES", "landmarks_from_coco"]
+           "parallel_ends", "projected_length", "landmarks_outside", "MIN_SITES", "MAX_COORD_PX", "MAX_IMAGE_SIDE", "COCO_KEYPOINT_SITES", "LSP_JOINT_SITES", "landmarks_from_coco"]
 
 OBSERVATION_FORMAT = "anthropose.observation/1"
 ESTIMATE_FORMAT = "anthropose.estimate/1"
-POPULATION_NAMES = ("ansur2", "ansur2-male", "ansur2-female")
-
-#: Sites a user may click: every site but the pelvis centre (not visible on a body).
-CLICKABLE_SITES: tuple[str, ...] = tuple(s for s in sk.SITES if s != "pv")
+#: The populations an observation may name (anthropometry's list).
+POPULATION_NAMES = POPULATIONS
+#: The distinct sites a user can click (skeleton's list); ``lc``/``rc`` are accepted too and become ``sp``.
+CLICKABLE_SITES = sk.CLICKABLE_SITES
 
 _KNOWN_KEYS = {"format", "image", "landmarks", "parallel", "population", "depth", "name", "meta"}
 
@@ -53,7 +54,7 @@ class Observation:
 
     landmarks: dict[str, np.ndarray]
     parallel: tuple[str, ...] = ()
-    population: str = "ansur2"
+    population: str = DEFAULT_POPULATION
     image: tuple[int, int] | None = None
     depth: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
@@ -70,6 +71,9 @@ class Observation:
 MAX_COORD_PX = 1e6
 #: Largest image side accepted, in pixels (the add-on's Load Photo limit is lower).
 MAX_IMAGE_SIDE = 100_000
+#: Fewer clicked sites than this cannot fix a scale, a rotation and a pose (checked by ``estimate``
+#: and, before it starts one, by the add-on).
+MIN_SITES = 3
 #: Smallest extent of the clicks (largest side of their bounding box), in pixels: below it the
 #: rounding of the clicks is as large as the body.
 MIN_EXTENT_PX = 2.0
@@ -144,9 +148,7 @@ def parallel_ends(seg: str) -> tuple[str, ...]:
         return ("wt", "lh", "rh")
     if seg in ("LHP", "RHP"):
         return ("lh", "rh")
-    s = sk.segment(seg)
-    prox = "sp" if s.proximal in ("lc", "rc") else s.proximal
-    return (prox, s.distal)
+    return sk.segment_sites(seg)
 
 
 def projected_length(landmarks, seg: str) -> float:
@@ -201,20 +203,20 @@ def parse_observation(data) -> Observation:
     for site, value in raw.items():
         if site not in sk.SITES:
             raise ObservationError(
-                f"unknown site {_short(site)}; sites are {', '.join(CLICKABLE_SITES)}")
-        if site == "pv":
+                f"unknown site {_short(site)}; sites are {', '.join(sk.OBSERVABLE_SITES)}")
+        if site in sk.DERIVED_SITES:
             raise ObservationError("'pv' (the pelvis centre) is not a visible landmark: click the hips 'lh' and 'rh'")
         if value is None or (isinstance(value, (list, tuple)) and len(value) == 0):
             continue  # an empty entry means "not clicked"
         landmarks[site] = _finite_point(site, value)
     # lc/rc sit at sp: fold them in.
-    for c in ("lc", "rc"):
+    for c, at in sk.COINCIDENT_SITES.items():
         if c in landmarks:
             p = landmarks.pop(c)
-            if "sp" not in landmarks:
-                landmarks["sp"] = p
-            elif np.linalg.norm(landmarks["sp"] - p) > 0.5:
-                warnings.append(f"'{c}' sits at 'sp' in this model; the click for '{c}' was ignored")
+            if at not in landmarks:
+                landmarks[at] = p
+            elif np.linalg.norm(landmarks[at] - p) > 0.5:
+                warnings.append(f"'{c}' sits at '{at}' in this model; the click for '{c}' was ignored")
     if not landmarks:
         raise ObservationError("no landmark was given: click at least the sites of two segments")
     names = list(landmarks)
@@ -263,7 +265,7 @@ def parse_observation(data) -> Observation:
 
     population = data.get("population")
     if population is None:
-        population = "ansur2"
+        population = DEFAULT_POPULATION
     if not isinstance(population, str) or population not in POPULATION_NAMES:
         raise ObservationError(f"unknown population {_short(population)}; choose one of {', '.join(POPULATION_NAMES)}")
 

@@ -203,6 +203,31 @@ PART_NAMES: dict[str, tuple[str, str]] = {
 
 #: Sites that coincide with another site by construction: ``lc``/``rc`` sit at ``sp``.
 COINCIDENT_SITES: dict[str, str] = {"lc": "sp", "rc": "sp"}
+#: Sites no one can click: the pelvis centre is the hips' midpoint, derived.
+DERIVED_SITES: tuple[str, ...] = ("pv",)
+#: Sites an observation may name: all but the derived ones (``lc``/``rc`` are accepted and become ``sp``).
+OBSERVABLE_SITES: tuple[str, ...] = tuple(s for s in SITES if s not in DERIVED_SITES)
+#: The distinct sites a user can click (the paper's 23 with lc/rc given as sp, plus the vertex: 22), in
+#: :data:`SITES` order.  The one list of "which sites can be clicked".
+CLICKABLE_SITES: tuple[str, ...] = tuple(s for s in OBSERVABLE_SITES if s not in COINCIDENT_SITES)
+
+
+def canonical_site(site: str) -> str:
+    """The clickable site standing for ``site``: ``sp`` for ``lc``/``rc``, else ``site`` itself."""
+    return COINCIDENT_SITES.get(site, site)
+
+
+def segment_sites(segment_id: str) -> tuple[str, str]:
+    """The (proximal, distal) sites of a segment as they are clicked (:func:`canonical_site` of each).
+
+    Their pixels measure the segment's image; ``pv`` (the hips' midpoint) is not clicked itself.
+    """
+    s = segment(segment_id)
+    return canonical_site(s.proximal), canonical_site(s.distal)
+
+
+__all__ += ["COINCIDENT_SITES", "DERIVED_SITES", "OBSERVABLE_SITES", "CLICKABLE_SITES", "canonical_site",
+            "segment_sites"]
 
 #: Left/right segment pairs whose length ratio is held near 1 (§4.3).
 SYMMETRIC_PAIRS: tuple[tuple[str, str], ...] = (
