@@ -15,7 +15,7 @@
 
 Each anchor returns an ``anthropose.estimate/1``-shaped dict with one hypothesis whose ``sites`` hold the
 clicked sites only (camera frame; pixels / scale) and whose ``camera`` reprojects them through
-:func:`samplers.project`.
+:class:`anthropose_addon.estimator.camera.ScaledOrthographic`.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from functools import lru_cache
 import numpy as np
 
 from anthropose_addon.estimator import skeleton as sk
+from anthropose_addon.estimator.camera import ScaledOrthographic
 
 from . import samplers as S
 
@@ -99,10 +100,14 @@ def _estimate(sites: dict, scale: float, method: str) -> dict:
     return {"format": "anthropose.estimate/1", "method": method, "warnings": [], "hypotheses": [hyp]}
 
 
+#: Pixels as stature units (y up): the flat anchor's camera.
+_UNIT_CAMERA = ScaledOrthographic(1.0, (0.0, 0.0))
+
+
 def flat(landmarks: dict) -> dict:
     """The clicks at z = 0 (unit scale: sites in pixels, y up)."""
     uv = np.array(list(landmarks.values()), float)
-    P = S.unproject(uv, 1.0, 0.0, 0.0, 0.0)
+    P = _UNIT_CAMERA.unproject(uv, 0.0)
     return _estimate(dict(zip(landmarks, P)), 1.0, "flat")
 
 
@@ -127,7 +132,8 @@ def taylor(landmarks: dict, length, sign, method: str = "taylor") -> dict:
     # of click noise raise the scale by several %; it gets dz = 0 when it does not fit)
     long = [e for e in edges if L[e] >= SCALE_MIN_LENGTH] or [e for e in edges if L[e] > 0]
     s = max(d[e] / L[e] for e in long)
-    xy = {n: S.unproject(p, s, 0.0, 0.0) for n, p in uv.items()}
+    cam = ScaledOrthographic(s, (0.0, 0.0))
+    xy = {n: cam.unproject(p, 0.0) for n, p in uv.items()}
     root = edges[0][0]
     xy[root][2] = 0.0
     for a, b in edges:  # parents come first (depth-first order)

@@ -203,9 +203,9 @@ def make_case(cfg: dict, i: int, lib: BenchLibrary) -> dict:
     truth = dict(zip(clip.site_names, P))
     s = float(cfg["bench"]["person_px"])
     Wd, Hd = cc["image"]
-    tx = Wd / 2 - s * (P[:, 0].max() + P[:, 0].min()) / 2
-    ty = Hd / 2 + s * (P[:, 1].max() + P[:, 1].min()) / 2
-    uv = S.project(P, s, tx, ty)
+    cam = S.centre_camera(P, (Wd, Hd), s)
+    uv = cam.project(P)
+    tx, ty = (float(v) for v in cam.translation)
     noise_px = float(oc["noise_px"] if not isinstance(oc["noise_px"], list) else oc["noise_px"][c % len(oc["noise_px"])])
     noise = noise_px * rng.standard_normal(uv.shape)   # one draw per site: the groups share it
     sites = click_sets(cset, clip.site_names)

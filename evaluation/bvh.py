@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from anthropose_addon.estimator import skeleton as sk
+from anthropose_addon.estimator.camera import kabsch
 from anthropose_addon.estimator.kinematics import KINEMATICS
 
 __all__ = ["BvhJoint", "Bvh", "read_bvh", "global_transforms", "global_positions", "MAPPINGS", "bone_directions",
@@ -246,10 +247,8 @@ def _matrix_to_rotvec(R):
 
 
 def _kabsch(A, B):
-    """Rotation R minimising sum ||R a - b||^2 for rows of A, B."""
-    U, _, Vt = np.linalg.svd(B.T @ A)
-    d = np.sign(np.linalg.det(U @ Vt))
-    return U @ np.diag([1, 1, d]) @ Vt
+    """Rotation R minimising sum ||R a - b||^2 for rows of A, B (directions: not centred)."""
+    return kabsch(A, B, centre=False)[0]
 
 
 def retarget(segs: list[str], dirs: np.ndarray, lengths_st, limits, forward, reg: float = 0.05,

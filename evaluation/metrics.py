@@ -29,6 +29,7 @@ from itertools import combinations
 import numpy as np
 
 from anthropose_addon.estimator import skeleton as sk
+from anthropose_addon.estimator.camera import similarity_align
 
 __all__ = [
     "TABLE3_SEGMENTS", "ratio_value", "table3_ratio_names", "ratio_pe", "angle_pe", "joint_angle_pe",
@@ -167,16 +168,7 @@ def angle_abs_error_deg(est: dict, true: dict) -> dict[str, list[float]]:
 
 def procrustes_align(X, Y):
     """Best similarity transform of ``X`` onto ``Y`` (n, 3): returns the aligned X (no reflection)."""
-    X, Y = np.asarray(X, float), np.asarray(Y, float)
-    mx, my = X.mean(0), Y.mean(0)
-    X0, Y0 = X - mx, Y - my
-    U, S, Vt = np.linalg.svd(X0.T @ Y0)
-    d = np.sign(np.linalg.det(U @ Vt))
-    D = np.diag([1.0, 1.0, d])
-    R = U @ D @ Vt
-    nx = (X0 ** 2).sum()
-    scale = (S * np.diag(D)).sum() / nx if nx > 0 else 1.0
-    return scale * X0 @ R + my
+    return similarity_align(X, Y)(X)
 
 
 def pa_mpjpe(est_sites, true_sites) -> float:

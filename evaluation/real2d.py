@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from anthropose_addon.estimator import skeleton as sk
+from anthropose_addon.estimator.camera import ScaledOrthographic
 from anthropose_addon.estimator.fileio import atomic_write_text
 from anthropose_addon.estimator.keypoints import LSP_JOINT_SITES, landmarks_from_coco
 
@@ -102,10 +103,10 @@ def _observation(cfg, p) -> dict:
 
 
 def score_real(est: dict, p: dict, ctx, keep_sites=False) -> dict:
-    from .samplers import angles_from_dict, project
+    from .samplers import angles_from_dict
     h = est["hypotheses"][0]
     lm = p["landmarks"]
-    uv = project(np.array([h["sites"][n] for n in lm]), h["camera"]["scale"], *h["camera"]["translation"])
+    uv = ScaledOrthographic.from_dict(h["camera"]).project(np.array([h["sites"][n] for n in lm]))
     rms = M.reprojection_rms(uv, np.array(list(lm.values())))
     idx = [ctx.ratios28.index(n) for n in ctx.cover]
     r = np.array([M.ratio_value(n, h["lengths"]) for n in ctx.cover])
@@ -198,10 +199,9 @@ def write_report(cfg, rows, out, elapsed_s) -> dict:
             x = r["methods"][m]
             est_uv = est_sites = None
             if x.get("ok") and "sites" in x["top1"]:
-                from .samplers import project
-                cam = x["top1"]["camera"]
+                cam = ScaledOrthographic.from_dict(x["top1"]["camera"])
                 est_sites = x["top1"]["sites"]
-                est_uv = {n: tuple(project(np.asarray(v), cam["scale"], *cam["translation"])) for n, v in est_sites.items()}
+                est_uv = {n: tuple(cam.project(np.asarray(v))) for n, v in est_sites.items()}
             f = out / "images" / f"coco_{photo_id}_{r['id'].split('/')[1]}_{m}.png"
             pts = np.array(list(p["landmarks"].values()) + (list(est_uv.values()) if est_uv else []), float)
             lo, hi = pts.min(0), pts.max(0)

@@ -14,10 +14,11 @@ import math
 import numpy as np
 
 from anthropose_addon.estimator import skeleton as sk
+from anthropose_addon.estimator.camera import ScaledOrthographic
 
 __all__ = [
     "dof_slices", "sample_subject", "mahalanobis", "sample_pose", "self_intersects", "camera_rotation",
-    "fit_camera", "project", "unproject", "clickable_sites", "simulate_clicks", "parallel_segments", "TABLE6_DEG",
+    "fit_camera", "centre_camera", "clickable_sites", "simulate_clicks", "parallel_segments", "TABLE6_DEG",
 ]
 
 #: Table 6 "Actual" column (degrees), per joint in Table 2 DOF order (our :data:`skeleton.JOINTS` order of DOFs).
@@ -228,28 +229,23 @@ def camera_rotation(azimuth_deg: float, elevation_deg: float, roll_deg: float) -
     return _rz(math.radians(roll_deg)) @ _rx(math.radians(elevation_deg)) @ _ry(math.radians(azimuth_deg))
 
 
+def centre_camera(sites_cam: np.ndarray, image, scale: float) -> ScaledOrthographic:
+    """The camera of ``scale`` px per stature that puts the figure's bounding box at the image centre."""
+    W, H = image
+    x, y = sites_cam[:, 0], sites_cam[:, 1]
+    tx = W / 2 - scale * (x.max() + x.min()) / 2
+    ty = H / 2 + scale * (y.max() + y.min()) / 2
+    return ScaledOrthographic(scale, (tx, ty))
+
+
 def fit_camera(sites_cam: np.ndarray, image, margin_px: float) -> tuple[float, float, float]:
-    """Scale (px per stature) and translation (pixel of ``wt``) so the figure fills the image within the margin."""
+    """Scale (px per stature) and translation so the figure fills the image within the margin, centred."""
     W, H = image
     x, y = sites_cam[:, 0], sites_cam[:, 1]
     w, h = max(x.max() - x.min(), 1e-6), max(y.max() - y.min(), 1e-6)
     s = min((W - 2 * margin_px) / w, (H - 2 * margin_px) / h)
-    tx = W / 2 - s * (x.max() + x.min()) / 2
-    ty = H / 2 + s * (y.max() + y.min()) / 2
+    tx, ty = centre_camera(sites_cam, image, s).translation
     return float(s), float(tx), float(ty)
-
-
-def project(sites_cam: np.ndarray, scale: float, tx: float, ty: float) -> np.ndarray:
-    """Scaled orthographic projection (docs/formats.md): u = tx + s x, v = ty - s y."""
-    P = np.asarray(sites_cam, float)
-    return np.stack([tx + scale * P[..., 0], ty - scale * P[..., 1]], axis=-1)
-
-
-def unproject(uv, scale: float, tx: float, ty: float, z=0.0) -> np.ndarray:
-    """The inverse of :func:`project`: camera-frame points (..., 3) at depth ``z`` that project onto ``uv``."""
-    Q = np.asarray(uv, float)
-    x, y = (Q[..., 0] - tx) / scale, -(Q[..., 1] - ty) / scale
-    return np.stack([x, y, np.broadcast_to(np.asarray(z, float), x.shape)], axis=-1)
 
 
 # --- clicks -------------------------------------------------------------------------------------------------------

@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from anthropose_addon.estimator import skeleton as sk
+from anthropose_addon.estimator.camera import ScaledOrthographic
 
 from . import samplers as S
 from .drawing import draw_trial_figure
@@ -123,8 +124,8 @@ def _top_hypothesis_image(result: dict):
     h = est["hypotheses"][0] if est and est.get("hypotheses") else None
     if h is None:
         return None, None
-    cam = h["camera"]
-    return h, {n: tuple(S.project(np.asarray(v), cam["scale"], *cam["translation"])) for n, v in h["sites"].items()}
+    cam = ScaledOrthographic.from_dict(h["camera"])
+    return h, {n: tuple(cam.project(np.asarray(v))) for n, v in h["sites"].items()}
 
 
 def render_panels(cfg: dict, picks: list[dict], out) -> list[dict]:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from anthropose_addon.estimator import skeleton as sk
+from anthropose_addon.estimator.camera import ScaledOrthographic
 
 from . import metrics as M
 from . import samplers as S
@@ -144,7 +145,7 @@ def make_trial(cfg: dict, i: int, ctx: Context) -> dict:
     root = S.camera_rotation(az, el, ro) @ pose["root"]
     P = ctx.kin.forward(L, pose["angles"], root)
     s, tx, ty = S.fit_camera(P, cc["image"], cc["margin_px"])
-    uv = S.project(P, s, tx, ty)
+    uv = ScaledOrthographic(s, (tx, ty)).project(P)
     sites = S.clickable_sites(oc["sites"])
     uv_true = {n: uv[sk.site_index(n)].tolist() for n in sites}
     noise = noise_for(cfg, i)
@@ -257,8 +258,7 @@ def score_hypothesis(h: dict, t: dict, ctx: Context, true_angles: dict, true_rat
     out["limb_ratio_marked_pct"] = (M.limb_ratio_marked_pct(hs, T, t["observation"]["parallel"])
                                     if t.get("own_skeleton", True) else None)
     try:
-        cam = h["camera"]
-        uv = S.project(np.array([h["sites"][n] for n in clicks]), cam["scale"], *cam["translation"])
+        uv = ScaledOrthographic.from_dict(h["camera"]).project(np.array([h["sites"][n] for n in clicks]))
         out["rms_px"] = M.reprojection_rms(uv, np.array(list(clicks.values())))
         out["rms_true_px"] = M.reprojection_rms(uv, np.array([t["uv_true"][n] for n in clicks]))
     except (KeyError, TypeError, ValueError):

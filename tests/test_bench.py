@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from anthropose_addon.estimator import skeleton as sk
+from anthropose_addon.estimator.camera import ScaledOrthographic
 from anthropose_addon.estimator.keypoints import LSP_JOINT_SITES
 from evaluation import anchors as A
 from evaluation import metrics as M
@@ -52,12 +53,12 @@ def test_bench_reads_the_split_file_bench_side():
 # --- anchors ------------------------------------------------------------------------------------------------------
 def test_flat_anchor_has_zero_depth_and_reprojects_onto_the_clicks():
     T, names, cam = _truth_and_clicks()
-    uv = S.project(np.array([T[n] for n in names]), cam["scale"], *cam["translation"])
+    uv = ScaledOrthographic.from_dict(cam).project(np.array([T[n] for n in names]))
     est = A.flat(dict(zip(names, uv.tolist())))
     h = est["hypotheses"][0]
     P = np.array([h["sites"][n] for n in names])
     assert np.all(P[:, 2] == 0.0)
-    back = S.project(P, h["camera"]["scale"], *h["camera"]["translation"])
+    back = ScaledOrthographic.from_dict(h["camera"]).project(P)
     assert np.allclose(back, uv)
     assert M.depth_spread(P) == 0.0
 
@@ -78,7 +79,7 @@ def test_taylor_with_true_signs_and_lengths_reproduces_the_truth():
     T = dict(T)
     T["le"] = T["le"].copy()
     T["le"][2] = T["ls"][2]  # the left upper arm parallel to the image plane
-    uv = S.project(np.array([T[n] for n in names]), cam["scale"], *cam["translation"])
+    uv = ScaledOrthographic.from_dict(cam).project(np.array([T[n] for n in names]))
     clicks = dict(zip(names, uv.tolist()))
     est = A.taylor(clicks, lambda a, b: float(np.linalg.norm(T[b] - T[a])),
                    lambda a, b: 1 if T[b][2] >= T[a][2] else -1)
@@ -96,7 +97,7 @@ def test_taylor_with_true_signs_and_lengths_reproduces_the_truth():
 
 def test_taylor_signs_are_the_ones_given():
     T, names, cam = _truth_and_clicks(sites=list(LSP_JOINT_SITES), seed=5)
-    uv = S.project(np.array([T[n] for n in names]), cam["scale"], *cam["translation"])
+    uv = ScaledOrthographic.from_dict(cam).project(np.array([T[n] for n in names]))
     est = A.taylor(dict(zip(names, uv.tolist())), lambda a, b: float(np.linalg.norm(T[b] - T[a])),
                    lambda a, b: 1 if T[b][2] >= T[a][2] else -1)
     hs = est["hypotheses"][0]["sites"]

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from anthropose_addon.estimator import anthropometry, kinematics, limits, skeleton as sk
+from anthropose_addon.estimator.camera import ScaledOrthographic
 from evaluation import metrics as M
 from evaluation import samplers as S
 from evaluation.config import ConfigError, load_config, validate
@@ -111,7 +112,7 @@ def test_camera_fit_fills_image_and_projection_convention(pop):
     L = pop.mean / sk.model_stature(pop.mean)
     P = kinematics.forward(L, np.zeros(41), S.camera_rotation(30, 10, 5))
     s, tx, ty = S.fit_camera(P, (640, 480), 32)
-    uv = S.project(P, s, tx, ty)
+    uv = ScaledOrthographic(s, (tx, ty)).project(P)
     assert uv[:, 0].min() >= 32 - 1e-6 and uv[:, 0].max() <= 608 + 1e-6
     assert uv[:, 1].min() == pytest.approx(32, abs=1e-6) and uv[:, 1].max() == pytest.approx(448, abs=1e-6)
     assert uv[sk.site_index("vx"), 1] < uv[sk.site_index("la"), 1]  # head above the feet (y down)

@@ -81,6 +81,7 @@ import math
 import numpy as np
 
 from ..estimator import skeleton
+from ..estimator.camera import ScaledOrthographic
 
 __all__ = [
     "A", "BONE_NAMES", "SEGMENT_OF_BONE", "SEGMENT_PROP", "ground_offset", "RIG_MARKER", "LIMIT_CONSTRAINT", "LIMIT_TOLERANCE_DEG", "bone_rest_axes", "joint_euler_mapping",
@@ -190,18 +191,17 @@ def ground_offset(sites) -> float:
 def camera_params(hypothesis: dict, width: int, height: int, stature_m: float) -> dict:
     """Orthographic camera (in armature space) reproducing the estimate's projection.
 
-    ``u = tx + s*x, v = ty - s*y`` (pixels from the top-left; x, y camera frame,
-    stature units) with Blender world ``X = x*stature, Z = (y + g)*stature``, ``g`` the
+    The estimate's :class:`~..estimator.camera.ScaledOrthographic` (x, y camera frame, stature
+    units) with Blender world ``X = x*stature, Z = (y + g)*stature``, ``g`` the
     :func:`ground_offset` of the hypothesis' sites.  The
     camera looks along +Y; ``ortho_scale`` spans the larger image side.
     """
-    cam = hypothesis["camera"]
-    s = float(cam["scale"])
-    tx, ty = (float(v) for v in cam["translation"])
-    m_per_px = stature_m / s
-    cx = (width / 2.0 - tx) * m_per_px
-    cz = (ty - height / 2.0) * m_per_px + ground_offset(hypothesis["sites"]) * stature_m
-    extent = max(width, height) * m_per_px
+    cam = ScaledOrthographic.from_dict(hypothesis["camera"])
+    # the camera-frame point seen at the image centre is where the Blender camera sits (x, z)
+    x, y = cam.unproject([width / 2.0, height / 2.0])
+    cx = float(x) * stature_m
+    cz = (float(y) + ground_offset(hypothesis["sites"])) * stature_m
+    extent = max(width, height) * stature_m / float(cam.scale)
     return {"ortho_scale": extent, "location": (cx, -10.0 * stature_m, cz),
             "rotation_euler": (math.pi / 2, 0.0, 0.0), "clip_end": 40.0 * stature_m,
             "resolution": (int(width), int(height))}

@@ -40,6 +40,11 @@ class ScaledOrthographic:
         object.__setattr__(self, "scale", np.asarray(self.scale, float))
         object.__setattr__(self, "translation", np.asarray(self.translation, float))
 
+    @classmethod
+    def from_dict(cls, camera: dict) -> "ScaledOrthographic":
+        """The camera of an ``anthropose.estimate/1`` hypothesis (its ``"camera"``: scale, translation)."""
+        return cls(float(camera["scale"]), camera["translation"])
+
     def _st(self, ndim):
         """Scale and translation shaped to broadcast against points of ``ndim`` dimensions (..., n, k)."""
         s = self.scale.reshape(self.scale.shape + (1,) * (ndim - 1 - self.scale.ndim))
@@ -106,7 +111,7 @@ class ScaledOrthographic:
         return cls(s, qm - s * pm)
 
 
-def kabsch(A, B, weights=None):
+def kabsch(A, B, weights=None, centre=True):
     """Rotation ``R`` minimising ``sum_i w_i |R a_i - b_i|^2`` over the centred rows of ``A`` and ``B``.
 
     Parameters
@@ -114,6 +119,9 @@ def kabsch(A, B, weights=None):
     A, B : ndarray, shape (n, 3)
         Corresponding points (rows); both are centred on their (weighted) means first.
     weights : ndarray, shape (n,), optional
+    centre : bool
+        False: the rows are directions (or already centred) and are used as they are; two
+        directions then fix a rotation, which two centred points cannot.
 
     Returns
     -------
@@ -124,8 +132,8 @@ def kabsch(A, B, weights=None):
     """
     A, B = np.asarray(A, float), np.asarray(B, float)
     w = np.ones(len(A)) if weights is None else np.asarray(weights, float)
-    a = A - (w @ A) / w.sum()
-    b = B - (w @ B) / w.sum()
+    a = A - (w @ A) / w.sum() if centre else A
+    b = B - (w @ B) / w.sum() if centre else B
     U, _, Vt = np.linalg.svd((b * w[:, None]).T @ a)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
     R = U @ D @ Vt
