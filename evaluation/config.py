@@ -17,11 +17,12 @@ from pathlib import Path
 
 from anthropose_addon.estimator import skeleton
 from anthropose_addon.estimator.anthropometry import POPULATIONS
+from anthropose_addon.estimator.keypoints import format_sites
 from anthropose_addon.estimator.methods import METHODS
 
 from .anchors import ANCHORS
 
-__all__ = ["ConfigError", "SCHEMA", "load_config", "validate", "missing_data", "config_hash", "REPO"]
+__all__ = ["ConfigError", "SCHEMA", "load_config", "validate", "missing_data", "config_hash", "REPO", "expand_sites"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -95,8 +96,26 @@ def _noise(v):
     return None
 
 
+def expand_sites(sites) -> list[str]:
+    """A click set's sites with each ``"@format"`` replaced by what that keypoint format supplies.
+
+    ``"@coco"`` is the sites a COCO person yields (``estimator.keypoints.format_sites``: the eyes, shoulders to
+    ankles, and ``at``/``sp`` from the ears'/shoulders' midpoints), so a config never restates that mapping.
+    """
+    out = []
+    for s in sites:
+        out.extend(format_sites(s[1:]) if s.startswith("@") else [s])
+    return list(dict.fromkeys(out))
+
+
 def _sites(v):
     for s in v:
+        if s.startswith("@"):
+            try:
+                format_sites(s[1:])
+            except ValueError as e:
+                return str(e)
+            continue
         if s not in skeleton.SITES:
             return f"unknown site {s!r}"
         if s not in skeleton.CLICKABLE_SITES:
@@ -128,7 +147,8 @@ def _populations(v):
 def _click_sets(v):
     for name, sites in v.items():
         if not isinstance(sites, list) or any(not isinstance(x, str) for x in sites):
-            return f"set {name!r} must be a list of site names ([] = every clickable site)"
+            return (f"set {name!r} must be a list of site names or '@format' (the sites of a keypoint format, "
+                    "e.g. '@coco'); [] = every clickable site")
         err = _sites(sites)
         if err:
             return f"set {name!r}: {err}"

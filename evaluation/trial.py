@@ -18,7 +18,7 @@ from anthropose_addon.estimator.camera import ScaledOrthographic
 
 from . import metrics as M
 from . import samplers as S
-from .config import resolve
+from .config import expand_sites, resolve
 
 __all__ = ["Context", "sweep_factors", "trial_config", "make_trial", "truth_hypothesis", "score_estimate", "run_methods", "run_trial"]
 
@@ -113,7 +113,7 @@ def trial_config(cfg: dict, i: int) -> tuple[dict, dict]:
         elif name == "noise_px":
             c["observation"]["noise_px"] = v
         elif name == "click_set":
-            c["observation"]["sites"] = list(cfg["sweep"]["click_sets"][v])
+            c["observation"]["sites"] = expand_sites(cfg["sweep"]["click_sets"][v])
         elif name == "parallel_threshold_deg":
             c["parallel"]["threshold_deg"] = v
     return c, levels
@@ -146,7 +146,7 @@ def make_trial(cfg: dict, i: int, ctx: Context) -> dict:
     P = ctx.kin.forward(L, pose["angles"], root)
     s, tx, ty = S.fit_camera(P, cc["image"], cc["margin_px"])
     uv = ScaledOrthographic(s, (tx, ty)).project(P)
-    sites = S.clickable_sites(oc["sites"])
+    sites = S.clickable_sites(expand_sites(oc["sites"]))
     uv_true = {n: uv[sk.site_index(n)].tolist() for n in sites}
     noise = noise_for(cfg, i)
     body_hidden = S.self_occluded_sites(P, L, sites) if oc["self_occlusion"] else ()

@@ -6,7 +6,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from anthropose_addon.estimator import anthropometry, kinematics, limits, skeleton as sk
+from anthropose_addon.estimator import anthropometry, keypoints, kinematics, limits, skeleton as sk
 from anthropose_addon.estimator.camera import ScaledOrthographic
 from evaluation import metrics as M
 from evaluation import samplers as S
@@ -357,7 +357,7 @@ def test_sweep_config_cycles_factors_and_reports_one_table_per_factor(tmp_path):
     cfg["estimator"].update(methods=["paper"], max_hypotheses=2)
     c5, lv5 = trial.trial_config(cfg, 5)  # digits of 5 over (2, 2, 2, 2): 1, 0, 1, 0
     assert lv5 == {"population": "ansur2-male", "noise_px": 0.5, "click_set": "coco", "parallel_threshold_deg": 0.0}
-    assert c5["observation"]["sites"] == sw["click_sets"]["coco"] and c5["population"] == "ansur2-male"
+    assert c5["observation"]["sites"] == ["wt", *keypoints.format_sites("coco")] and c5["population"] == "ansur2-male"
     res = run(cfg, out=tmp_path, workers=1, quiet=True)
     rows = res["trials"]
     assert all(r["methods"]["paper"]["ok"] for r in rows)

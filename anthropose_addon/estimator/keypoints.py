@@ -24,7 +24,7 @@ import numpy as np
 from .errors import ObservationError
 
 __all__ = ["FORMATS", "Person", "COCO_KEYPOINT_SITES", "LSP_JOINT_SITES", "OPENPOSE_BODY25_SITES",
-           "OPENPOSE_COCO18_SITES", "MEDIAPIPE_POSE_SITES", "landmarks_from_coco", "detect_format", "read_people",
+           "OPENPOSE_COCO18_SITES", "MEDIAPIPE_POSE_SITES", "format_sites", "landmarks_from_coco", "detect_format", "read_people",
            "choose_person", "observation_from_keypoints"]
 
 #: The formats :func:`read_people` reads.
@@ -60,6 +60,23 @@ _MIDPOINTS = {
     "coco18": {"at": _COCO18_EARS},
     "mediapipe": {"at": (7, 8), "sp": (11, 12), "lhd": (17, 19), "rhd": (18, 20)},
 }
+#: Each format's site table (index -> site), for :func:`format_sites`.
+_TABLES = {"coco": COCO_KEYPOINT_SITES, "body25": OPENPOSE_BODY25_SITES, "coco18": OPENPOSE_COCO18_SITES,
+           "mediapipe": MEDIAPIPE_POSE_SITES, "lsp": LSP_JOINT_SITES}
+
+
+def format_sites(fmt: str) -> tuple[str, ...]:
+    """The sites a person of keypoint format ``fmt`` can supply: its table's and its midpoints' (e.g. COCO's
+    ``at`` and ``sp``), in the order of the table then the midpoints.
+
+    ``fmt``: ``"coco"``, ``"body25"``, ``"coco18"`` (OpenPose), ``"mediapipe"`` or ``"lsp"``.
+    """
+    if fmt not in _TABLES:
+        raise ValueError(f"unknown keypoint format {fmt!r}; known: {', '.join(_TABLES)}")
+    sites = [s for s in _TABLES[fmt] if s] + list(_MIDPOINTS.get(fmt, ()))
+    return tuple(dict.fromkeys(sites))
+
+
 #: MediaPipe's own visibility cut: a landmark below it is treated as not seen.
 MEDIAPIPE_MIN_VISIBILITY = 0.5
 

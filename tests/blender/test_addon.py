@@ -14,17 +14,10 @@ import pytest
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from fake_estimate import LENGTHS, fake_hypothesis, project, sk  # noqa: E402
+from helpers import CLICKED, H, W, sub  # noqa: E402
+from helpers import operator_error as _error  # noqa: E402
 
 pytestmark = pytest.mark.blender
-
-W, H = 640, 480
-CLICKED = ("vx", "ly", "ry", "at", "sp", "wt", "ls", "le", "lw", "lhd", "rs", "re", "rw", "rhd",
-           "lh", "lk", "la", "lf", "rh", "rk", "ra", "rf")
-
-
-def sub(addon, name):
-    import importlib
-    return importlib.import_module(f"{addon.__name__}.{name}")
 
 
 def synthetic_observation():
@@ -244,14 +237,6 @@ def test_import_keypoints_of_several_people(empty_scene, addon, tmp_path):
 
 
 # --- bad input -----------------------------------------------------------------------
-def _error(op, **kw):
-    with pytest.raises(RuntimeError) as e:
-        op(**kw)
-    msg = str(e.value)
-    assert "Traceback" not in msg, msg
-    return msg
-
-
 def test_bad_input(empty_scene, addon, tmp_path):
     import bpy
     ops = bpy.ops.anthropose
@@ -298,6 +283,17 @@ def test_bad_input(empty_scene, addon, tmp_path):
     assert s.rig is not None and s.rig.name in bpy.context.scene.objects
     assert "does not exist" in _error(ops.select_hypothesis, index=99)
     assert "unknown segment" in _error(ops.flip_segment, segment="XYZ")
+    # the add-on refuses what the estimator's parser refuses, in the parser's words
+    formats = sub(addon, "estimator.formats")
+    state = sub(addon, "blender.state")
+    for lm in s.landmarks:
+        lm.placed = lm.placed and lm.site != "lw"
+    for sg in s.segments:
+        sg.parallel = sg.segment == "LLA"
+    with pytest.raises(formats.ObservationError) as want:
+        formats.parse_observation(state.observation_from_settings(s))
+    assert "marked parallel" in str(want.value)
+    assert str(want.value) in _error(ops.estimate)
 
 
 # --- modal placement with synthetic events ---------------------------------------------

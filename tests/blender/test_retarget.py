@@ -15,13 +15,13 @@ import pytest
 
 sys.path.insert(0, __file__.rsplit("/", 1)[0])
 from fake_estimate import fake_hypothesis, project  # noqa: E402
+from helpers import CLICKED, H, W  # noqa: E402
+from helpers import operator_error as _error  # noqa: E402
+from helpers import sub as _sub  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
 TOL_DEG = 2.0
-W, H = 640, 480
-CLICKED = ("vx", "ly", "ry", "at", "sp", "wt", "ls", "le", "lw", "lhd", "rs", "re", "rw", "rhd",
-           "lh", "lk", "la", "lf", "rh", "rk", "ra", "rf")
 
 # A humanoid in the world (metres, Z up, facing -Y, its left +X), T-pose: VRM name -> (head, tail, parent)
 HUMANOID = {
@@ -44,11 +44,6 @@ for _k, (_h, _t, _p) in list(HUMANOID.items()):
     if _k.startswith("left"):
         HUMANOID["right" + _k[4:]] = ((-_h[0], _h[1], _h[2]), (-_t[0], _t[1], _t[2]),
                                       ("right" + _p[4:]) if _p.startswith("left") else _p)
-
-
-def _sub(addon, name):
-    import importlib
-    return importlib.import_module(f"{addon.__name__}.{name}")
 
 
 def build_armature(name, bones, a_pose=False, to_local=None, seed=0):
@@ -423,14 +418,6 @@ def test_save_load_map(estimated, addon, tmp_path):
 
 
 # --- bad input -------------------------------------------------------------------------------
-def _error(op, **kw):
-    with pytest.raises(RuntimeError) as e:
-        op(**kw)
-    msg = str(e.value)
-    assert "Traceback" not in msg, msg
-    return msg
-
-
 def test_bad_input(empty_scene, addon, tmp_path):
     import bpy
     ops = bpy.ops.anthropose
