@@ -22,7 +22,7 @@ import numpy as np
 from anthropose_addon.estimator import skeleton as sk
 from anthropose_addon.estimator.camera import ScaledOrthographic
 from anthropose_addon.estimator.fileio import atomic_write_text
-from anthropose_addon.estimator.keypoints import LSP_JOINT_SITES, landmarks_from_coco
+from anthropose_addon.estimator.keypoints import LSP_JOINT_SITES, add_midpoint_sites, landmarks_from_coco
 
 from . import metrics as M
 from .config import resolve
@@ -34,11 +34,8 @@ _PEOPLE = {}
 
 
 def _derive(lm: dict, mean_mm) -> list[str]:
-    derived = []
     m = dict(zip(sk.SEGMENT_NAMES, mean_mm))
-    if "sp" not in lm and "ls" in lm and "rs" in lm:
-        lm["sp"] = ((np.asarray(lm["ls"]) + np.asarray(lm["rs"])) / 2).tolist()
-        derived.append("sp")
+    derived = add_midpoint_sites(lm)  # the keypoint mapping's sp between the shoulders
     if "wt" not in lm and "lh" in lm and "rh" in lm and "sp" in lm:
         pv = (np.asarray(lm["lh"]) + np.asarray(lm["rh"])) / 2
         f = m["LT"] / (m["LT"] + m["UT"])

@@ -84,3 +84,11 @@ def test_harness_alignment_and_projection_are_the_camera_modules():
     np.testing.assert_array_equal(uv, np.stack([320.0 + 300.0 * P[:, 0], 240.0 - 300.0 * P[:, 1]], axis=-1))
     cam = ScaledOrthographic.from_dict({"scale": 300.0, "translation": [320.0, 240.0], "rotation": np.eye(3).tolist()})
     np.testing.assert_array_equal(cam.project(P), uv)
+
+
+def test_real2d_derives_sp_by_the_keypoint_rule():
+    from evaluation.real2d import _derive
+    lm = {"ls": [10.0, 20.0], "rs": [30.0, 24.0], "lh": [12.0, 60.0], "rh": [28.0, 60.0]}
+    want = keypoints.landmarks_from_coco(np.array([[0, 0, 0]] * 5 + [[10, 20, 2], [30, 24, 2]] + [[0, 0, 0]] * 10))
+    derived = _derive(lm, anthropometry.load_population("ansur2").mean)
+    assert derived == ["sp", "wt"] and lm["sp"] == want["sp"] == [20.0, 22.0]

@@ -188,12 +188,8 @@ def _segment_settings(context, segment):
     return sg
 
 
-class ANTHROPOSE_OT_toggle_parallel(bpy.types.Operator):
-    """Mark or unmark a segment as lying parallel to the image plane"""
-    bl_idname = "anthropose.toggle_parallel"
-    bl_label = "Toggle Parallel"
-    bl_options = {"REGISTER", "UNDO"}
-    segment: StringProperty(name="Segment")
+class _SegmentEdit:
+    """An operator that changes the settings of its ``segment`` (:meth:`apply`); an unknown id is reported."""
 
     def execute(self, context):
         try:
@@ -201,8 +197,19 @@ class ANTHROPOSE_OT_toggle_parallel(bpy.types.Operator):
         except UserError as e:
             self.report({"ERROR"}, f"{self.bl_label} failed: {e}")
             return {"CANCELLED"}
-        sg.parallel = not sg.parallel
+        self.apply(sg)
         return {"FINISHED"}
+
+
+class ANTHROPOSE_OT_toggle_parallel(_SegmentEdit, bpy.types.Operator):
+    """Mark or unmark a segment as lying parallel to the image plane"""
+    bl_idname = "anthropose.toggle_parallel"
+    bl_label = "Toggle Parallel"
+    bl_options = {"REGISTER", "UNDO"}
+    segment: StringProperty(name="Segment")
+
+    def apply(self, sg):
+        sg.parallel = not sg.parallel
 
 
 # --- estimate ------------------------------------------------------------------------
@@ -351,21 +358,15 @@ class ANTHROPOSE_OT_flip_segment(_EstimateBase, bpy.types.Operator):
         return r
 
 
-class ANTHROPOSE_OT_clear_depth(bpy.types.Operator):
+class ANTHROPOSE_OT_clear_depth(_SegmentEdit, bpy.types.Operator):
     """Stop forcing the depth of a segment (takes effect at the next estimate)"""
     bl_idname = "anthropose.clear_depth"
     bl_label = "Free Depth"
     bl_options = {"REGISTER", "UNDO"}
     segment: StringProperty(name="Segment")
 
-    def execute(self, context):
-        try:
-            sg = _segment_settings(context, self.segment)
-        except UserError as e:
-            self.report({"ERROR"}, f"{self.bl_label} failed: {e}")
-            return {"CANCELLED"}
+    def apply(self, sg):
         sg.depth = ""
-        return {"FINISHED"}
 
 
 class ANTHROPOSE_OT_select_hypothesis(bpy.types.Operator):

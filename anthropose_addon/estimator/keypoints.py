@@ -24,7 +24,7 @@ import numpy as np
 from .errors import ObservationError
 
 __all__ = ["FORMATS", "Person", "COCO_KEYPOINT_SITES", "LSP_JOINT_SITES", "OPENPOSE_BODY25_SITES",
-           "OPENPOSE_COCO18_SITES", "MEDIAPIPE_POSE_SITES", "format_sites", "landmarks_from_coco", "detect_format", "read_people",
+           "OPENPOSE_COCO18_SITES", "MEDIAPIPE_POSE_SITES", "format_sites", "SITE_MIDPOINTS", "add_midpoint_sites", "landmarks_from_coco", "detect_format", "read_people",
            "choose_person", "observation_from_keypoints"]
 
 #: The formats :func:`read_people` reads.
@@ -60,6 +60,23 @@ _MIDPOINTS = {
     "coco18": {"at": _COCO18_EARS},
     "mediapipe": {"at": (7, 8), "sp": (11, 12), "lhd": (17, 19), "rhd": (18, 20)},
 }
+#: The module doc's midpoint rule in sites: ``sp`` (the sternal notch) is the shoulders' midpoint.
+SITE_MIDPOINTS = {"sp": ("ls", "rs")}
+
+
+def add_midpoint_sites(landmarks: dict) -> list[str]:
+    """Add to ``landmarks`` (site -> [x, y]) each :data:`SITE_MIDPOINTS` site it lacks but has both ends of.
+
+    For annotations with shoulders but no neck (an occluded LSP neck).  Returns the sites added.
+    """
+    added = []
+    for site, (a, b) in SITE_MIDPOINTS.items():
+        if site not in landmarks and a in landmarks and b in landmarks:
+            landmarks[site] = ((np.asarray(landmarks[a]) + np.asarray(landmarks[b])) / 2).tolist()
+            added.append(site)
+    return added
+
+
 #: Each format's site table (index -> site), for :func:`format_sites`.
 _TABLES = {"coco": COCO_KEYPOINT_SITES, "body25": OPENPOSE_BODY25_SITES, "coco18": OPENPOSE_COCO18_SITES,
            "mediapipe": MEDIAPIPE_POSE_SITES, "lsp": LSP_JOINT_SITES}
