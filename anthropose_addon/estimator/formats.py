@@ -161,42 +161,8 @@ def projected_length(landmarks, seg: str) -> float:
     return float(np.linalg.norm(landmarks[b] - landmarks[a]))
 
 
-def parse_observation(data) -> Observation:
-    """Validate an observation dict (``anthropose.observation/1``).
-
-    The one parser of the format: the CLI, the add-on and the harness all
-    call it.  Every field's type, range and finiteness is checked; problems
-    that do not stop an estimate (a landmark far outside the image, a
-    clavicle click away from ``sp``) become :attr:`Observation.warnings`.
-
-    Raises
-    ------
-    ObservationError
-        Unknown keys, sites or segments, non-numeric, non-finite or absurd
-        coordinates (booleans are not numbers), parallel segments whose end
-        sites were not clicked, coincident clicks of two different sites,
-        clicks spanning less than :data:`MIN_EXTENT_PX`, an unknown
-        population, a bad image size, a ``depth`` that is not an object of
-        segment -> "toward"/"away".
-    """
-    if not isinstance(data, dict):
-        raise ObservationError(f"an observation must be a JSON object, got {type(data).__name__}")
-    unknown = [k for k in data if k not in _KNOWN_KEYS]
-    if unknown:
-        raise ObservationError(
-            f"unknown key(s) {[str(k) for k in unknown[:10]]}{f' and {len(unknown) - 10} more' if len(unknown) > 10 else ''}"
-            f" in the observation; known keys: {sorted(_KNOWN_KEYS)}")
-    fmt = data.get("format", OBSERVATION_FORMAT)
-    if fmt != OBSERVATION_FORMAT:
-        hint = (" (that is an estimate, not an observation)"
-                if isinstance(fmt, str) and fmt.startswith("anthropose.estimate") else "")
-        raise ObservationError(f"format {_short(fmt)} is not supported: expected {OBSERVATION_FORMAT!r}{hint}")
-    name = data.get("name")
-    if name is not None and not isinstance(name, str):
-        raise ObservationError(f"'name' must be a string, got {_short(name)}")
-    warnings: list[str] = []
-
-    raw = data.get("landmarks")
+def _parse_landmarks(raw, warnings: list) -> dict[str, np.ndarray]:
+    """Site -> pixel of the clicks: checked, lc/rc folded into sp, distinct and spread out."""
     if not isinstance(raw, dict) or not raw:
         raise ObservationError("'landmarks' must be a non-empty object: site id -> [x, y] in pixels")
     landmarks: dict[str, np.ndarray] = {}
@@ -235,13 +201,11 @@ def parse_observation(data) -> Observation:
             raise ObservationError(
                 f"the landmarks span only {extent:.3g} pixels: a body cannot be measured at that size; "
                 "give the clicks in pixels of the photo")
+    return landmarks
 
-    image = None
-    if data.get("image") is not None:
-        image = _image_size(data["image"])
-        warnings.extend(landmarks_outside(landmarks, image))
 
-    parallel_raw = data.get("parallel")
+def _parse_parallel(parallel_raw, landmarks) -> tuple[str, ...]:
+    """The segments marked parallel: known, measurable from the clicks, each once."""
     if parallel_raw is None:
         parallel_raw = []
     if not isinstance(parallel_raw, (list, tuple)):
@@ -262,14 +226,11 @@ def parse_observation(data) -> Observation:
                 "a segment parallel to the image shows its full length; unmark it")
         if seg not in parallel:
             parallel.append(seg)
+    return tuple(parallel)
 
-    population = data.get("population")
-    if population is None:
-        population = DEFAULT_POPULATION
-    if not isinstance(population, str) or population not in POPULATION_NAMES:
-        raise ObservationError(f"unknown population {_short(population)}; choose one of {', '.join(POPULATION_NAMES)}")
 
-    depth_raw = data.get("depth")
+def _parse_depth(depth_raw) -> dict[str, int]:
+    """Segment -> forced depth sign (+1 toward the camera, -1 away); "" entries are free."""
     if depth_raw is None:
         depth_raw = {}
     if not isinstance(depth_raw, dict):
@@ -284,8 +245,60 @@ def parse_observation(data) -> Observation:
         if v not in ("toward", "away"):
             raise ObservationError(f"'depth' of {seg!r} must be \"toward\" or \"away\", got {_short(v)}")
         depth[seg] = 1 if v == "toward" else -1
+    return depth
 
-    return Observation(landmarks=landmarks, parallel=tuple(parallel), population=population,
+
+def parse_observation(data) -> Observation:
+    """Validate an observation dict (``anthropose.observation/1``).
+
+    The one parser of the format: the CLI, the add-on and the harness all
+    call it.  Every field's type, range and finiteness is checked; problems
+    that do not stop an estimate (a landmark far outside the image, a
+    clavicle click away from ``sp``) become :attr:`Observation.warnings`.
+
+    Raises
+    ------
+    ObservationError
+        Unknown keys, sites or segments, non-numeric, non-finite or absurd
+        coordinates (booleans are not numbers), parallel segments whose end
+        sites were not clicked, coincident clicks of two different sites,
+        clicks spanning less than :data:`MIN_EXTENT_PX`, an unknown
+        population, a bad image size, a ``depth`` that is not an object of
+        segment -> "toward"/"away".
+    """
+    if not isinstance(data, dict):
+        raise ObservationError(f"an observation must be a JSON object, got {type(data).__name__}")
+    unknown = [k for k in data if k not in _KNOWN_KEYS]
+    if unknown:
+        raise ObservationError(
+            f"unknown key(s) {[str(k) for k in unknown[:10]]}{f' and {len(unknown) - 10} more' if len(unknown) > 10 else ''}"
+            f" in the observation; known keys: {sorted(_KNOWN_KEYS)}")
+    fmt = data.get("format", OBSERVATION_FORMAT)
+    if fmt != OBSERVATION_FORMAT:
+        hint = (" (that is an estimate, not an observation)"
+                if isinstance(fmt, str) and fmt.startswith("anthropose.estimate") else "")
+        raise ObservationError(f"format {_short(fmt)} is not supported: expected {OBSERVATION_FORMAT!r}{hint}")
+    name = data.get("name")
+    if name is not None and not isinstance(name, str):
+        raise ObservationError(f"'name' must be a string, got {_short(name)}")
+    warnings: list[str] = []
+
+    landmarks = _parse_landmarks(data.get("landmarks"), warnings)
+    image = None
+    if data.get("image") is not None:
+        image = _image_size(data["image"])
+        warnings.extend(landmarks_outside(landmarks, image))
+
+    parallel = _parse_parallel(data.get("parallel"), landmarks)
+    population = data.get("population")
+    if population is None:
+        population = DEFAULT_POPULATION
+    if not isinstance(population, str) or population not in POPULATION_NAMES:
+        raise ObservationError(f"unknown population {_short(population)}; choose one of {', '.join(POPULATION_NAMES)}")
+
+    depth = _parse_depth(data.get("depth"))
+
+    return Observation(landmarks=landmarks, parallel=parallel, population=population,
                        image=image, depth=depth, warnings=warnings, name=name)
 
 
