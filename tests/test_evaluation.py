@@ -10,7 +10,7 @@ from anthropose_addon.estimator import anthropometry, keypoints, kinematics, lim
 from anthropose_addon.estimator.camera import ScaledOrthographic
 from evaluation import metrics as M
 from evaluation import samplers as S
-from evaluation.config import ConfigError, load_config, validate
+from evaluation.config import ConfigError, expand_sites, load_config, validate
 
 
 # --- metrics -------------------------------------------------------------------------------------------------------
@@ -364,7 +364,7 @@ def test_sweep_config_cycles_factors_and_reports_one_table_per_factor(tmp_path):
     t5 = next(r for r in rows if r["trial"] == 5)
     assert t5["factors"] == lv5 and t5["population"] == "ansur2-male" and t5["parallel"] == []
     assert set(json.loads(json.dumps(t5))["factors"]) == set(lv5)
-    coco = set(sw["click_sets"]["coco"])
+    coco = set(expand_sites(sw["click_sets"]["coco"]))
     assert t5["n_landmarks"] + len(t5["hidden"]) == len(coco)
     b = res["breakdowns"]
     for factor, levels in (("population", {"ansur2-female", "ansur2-male"}), ("click noise sigma (px)", {"0.5", "1"}),
