@@ -15,14 +15,20 @@ import re
 import tomllib
 from pathlib import Path
 
-__all__ = ["ConfigError", "SCHEMA", "load_config", "validate", "missing_data", "config_hash", "REPO"]
+from anthropose_addon.estimator import skeleton
+from anthropose_addon.estimator.anthropometry import POPULATIONS
+from anthropose_addon.estimator.keypoints import format_sites
+from anthropose_addon.estimator.methods import METHODS
+
+from .anchors import ANCHORS
+
+__all__ = ["ConfigError", "SCHEMA", "load_config", "validate", "missing_data", "config_hash", "REPO", "expand_sites"]
 
 REPO = Path(__file__).resolve().parents[1]
 
-METHODS = ("paper", "taylor", "unconstrained")
-#: Reference answers computed in the harness (evaluation/anchors.py), scored beside the methods.
-ANCHORS = ("flat", "taylor_true_signs", "taylor_true_signs_lengths")
-POPULATIONS = ("ansur2", "ansur2-male", "ansur2-female")
+# The estimator's methods and populations, and the harness's reference answers (evaluation/anchors.py),
+# each listed once where it is defined.
+__all__ += ["METHODS", "ANCHORS", "POPULATIONS"]
 
 
 _NAME_RE = re.compile(r"[A-Za-z0-9_. -]{1,100}")
@@ -90,18 +96,34 @@ def _noise(v):
     return None
 
 
+def expand_sites(sites) -> list[str]:
+    """A click set's sites with each ``"@format"`` replaced by what that keypoint format supplies.
+
+    ``"@coco"`` is the sites a COCO person yields (``estimator.keypoints.format_sites``: the eyes, shoulders to
+    ankles, and ``at``/``sp`` from the ears'/shoulders' midpoints), so a config never restates that mapping.
+    """
+    out = []
+    for s in sites:
+        out.extend(format_sites(s[1:]) if s.startswith("@") else [s])
+    return list(dict.fromkeys(out))
+
+
 def _sites(v):
-    from anthropose_addon.estimator import skeleton
     for s in v:
+        if s.startswith("@"):
+            try:
+                format_sites(s[1:])
+            except ValueError as e:
+                return str(e)
+            continue
         if s not in skeleton.SITES:
             return f"unknown site {s!r}"
-        if s in ("pv", "lc", "rc"):
+        if s not in skeleton.CLICKABLE_SITES:
             return f"site {s!r} cannot be clicked (pv is not a landmark; lc/rc sit at sp: give sp)"
     return None
 
 
 def _segments(v):
-    from anthropose_addon.estimator import skeleton
     for s in v:
         if s not in skeleton.SEGMENT_NAMES:
             return f"unknown segment {s!r}"
@@ -125,7 +147,8 @@ def _populations(v):
 def _click_sets(v):
     for name, sites in v.items():
         if not isinstance(sites, list) or any(not isinstance(x, str) for x in sites):
-            return f"set {name!r} must be a list of site names ([] = every clickable site)"
+            return (f"set {name!r} must be a list of site names or '@format' (the sites of a keypoint format, "
+                    "e.g. '@coco'); [] = every clickable site")
         err = _sites(sites)
         if err:
             return f"set {name!r}: {err}"
@@ -322,7 +345,7 @@ def validate(raw: dict, name: str = "config", check_data: bool = True) -> dict:
         raise ConfigError(f"'render.images' ({cfg['render']['images']}) exceeds 'trials' ({cfg['trials']})")
     for k in ("sites", "never_occlude"):
         for s in cfg["observation"][k]:
-            if s in ("lc", "rc", "pv"):
+            if s in skeleton.SITES and s not in skeleton.CLICKABLE_SITES:
                 raise ConfigError(f"'observation.{k}' cannot contain {s!r}")
     if cfg["poses"]["split"] and cfg["poses"]["clips"]:
         raise ConfigError("give 'poses.clips' or 'poses.split', not both")

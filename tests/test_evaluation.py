@@ -6,10 +6,11 @@ import textwrap
 import numpy as np
 import pytest
 
-from anthropose_addon.estimator import anthropometry, kinematics, limits, skeleton as sk
+from anthropose_addon.estimator import anthropometry, keypoints, kinematics, limits, skeleton as sk
+from anthropose_addon.estimator.camera import ScaledOrthographic
 from evaluation import metrics as M
 from evaluation import samplers as S
-from evaluation.config import ConfigError, load_config, validate
+from evaluation.config import ConfigError, expand_sites, load_config, validate
 
 
 # --- metrics -------------------------------------------------------------------------------------------------------
@@ -111,7 +112,7 @@ def test_camera_fit_fills_image_and_projection_convention(pop):
     L = pop.mean / sk.model_stature(pop.mean)
     P = kinematics.forward(L, np.zeros(41), S.camera_rotation(30, 10, 5))
     s, tx, ty = S.fit_camera(P, (640, 480), 32)
-    uv = S.project(P, s, tx, ty)
+    uv = ScaledOrthographic(s, (tx, ty)).project(P)
     assert uv[:, 0].min() >= 32 - 1e-6 and uv[:, 0].max() <= 608 + 1e-6
     assert uv[:, 1].min() == pytest.approx(32, abs=1e-6) and uv[:, 1].max() == pytest.approx(448, abs=1e-6)
     assert uv[sk.site_index("vx"), 1] < uv[sk.site_index("la"), 1]  # head above the feet (y down)
@@ -356,14 +357,14 @@ def test_sweep_config_cycles_factors_and_reports_one_table_per_factor(tmp_path):
     cfg["estimator"].update(methods=["paper"], max_hypotheses=2)
     c5, lv5 = trial.trial_config(cfg, 5)  # digits of 5 over (2, 2, 2, 2): 1, 0, 1, 0
     assert lv5 == {"population": "ansur2-male", "noise_px": 0.5, "click_set": "coco", "parallel_threshold_deg": 0.0}
-    assert c5["observation"]["sites"] == sw["click_sets"]["coco"] and c5["population"] == "ansur2-male"
+    assert c5["observation"]["sites"] == ["wt", *keypoints.format_sites("coco")] and c5["population"] == "ansur2-male"
     res = run(cfg, out=tmp_path, workers=1, quiet=True)
     rows = res["trials"]
     assert all(r["methods"]["paper"]["ok"] for r in rows)
     t5 = next(r for r in rows if r["trial"] == 5)
     assert t5["factors"] == lv5 and t5["population"] == "ansur2-male" and t5["parallel"] == []
     assert set(json.loads(json.dumps(t5))["factors"]) == set(lv5)
-    coco = set(sw["click_sets"]["coco"])
+    coco = set(expand_sites(sw["click_sets"]["coco"]))
     assert t5["n_landmarks"] + len(t5["hidden"]) == len(coco)
     b = res["breakdowns"]
     for factor, levels in (("population", {"ansur2-female", "ansur2-male"}), ("click noise sigma (px)", {"0.5", "1"}),

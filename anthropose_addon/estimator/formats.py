@@ -14,20 +14,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import skeleton as sk
+from .anthropometry import DEFAULT_POPULATION, POPULATIONS
 from .errors import ObservationError
 # Defined in keypoints.py (the one home of the other tools' keypoint formats); re-exported for existing imports.
 from .keypoints import COCO_KEYPOINT_SITES, LSP_JOINT_SITES, landmarks_from_coco  # noqa: F401
 
 __all__ = ["OBSERVATION_FORMAT", "ESTIMATE_FORMAT", "Observation", "parse_observation",
            "observation_to_dict", "CLICKABLE_SITES", "POPULATION_NAMES",
-           "parallel_ends", "projected_length", "landmarks_outside", "MAX_COORD_PX", "MAX_IMAGE_SIDE", "COCO_KEYPOINT_SITES", "LSP_JOINT_SITES", "landmarks_from_coco"]
+           "parallel_ends", "projected_length", "landmarks_outside", "MIN_SITES", "MAX_COORD_PX", "MAX_IMAGE_SIDE", "COCO_KEYPOINT_SITES", "LSP_JOINT_SITES", "landmarks_from_coco"]
 
 OBSERVATION_FORMAT = "anthropose.observation/1"
 ESTIMATE_FORMAT = "anthropose.estimate/1"
-POPULATION_NAMES = ("ansur2", "ansur2-male", "ansur2-female")
-
-#: Sites a user may click: every site but the pelvis centre (not visible on a body).
-CLICKABLE_SITES: tuple[str, ...] = tuple(s for s in sk.SITES if s != "pv")
+#: The populations an observation may name (anthropometry's list).
+POPULATION_NAMES = POPULATIONS
+#: The distinct sites a user can click (skeleton's list); ``lc``/``rc`` are accepted too and become ``sp``.
+CLICKABLE_SITES = sk.CLICKABLE_SITES
 
 _KNOWN_KEYS = {"format", "image", "landmarks", "parallel", "population", "depth", "name", "meta"}
 
@@ -53,7 +54,7 @@ class Observation:
 
     landmarks: dict[str, np.ndarray]
     parallel: tuple[str, ...] = ()
-    population: str = "ansur2"
+    population: str = DEFAULT_POPULATION
     image: tuple[int, int] | None = None
     depth: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
@@ -70,6 +71,9 @@ class Observation:
 MAX_COORD_PX = 1e6
 #: Largest image side accepted, in pixels (the add-on's Load Photo limit is lower).
 MAX_IMAGE_SIDE = 100_000
+#: Fewer clicked sites than this cannot fix a scale, a rotation and a pose (checked by ``estimate``
+#: and, before it starts one, by the add-on).
+MIN_SITES = 3
 #: Smallest extent of the clicks (largest side of their bounding box), in pixels: below it the
 #: rounding of the clicks is as large as the body.
 MIN_EXTENT_PX = 2.0
@@ -157,85 +161,28 @@ def projected_length(landmarks, seg: str) -> float:
     return float(np.linalg.norm(landmarks[b] - landmarks[a]))
 
 
-def parse_observation(data) -> Observation:
-    """Validate an observation dict (``anthropose.observation/1``).
-
-    The one parser of the format: the CLI, the add-on and the harness all
-    call it.  Every field's type, range and finiteness is checked; problems
-    that do not stop an estimate (a landmark far outside the image, a
-    clavicle click away from ``sp``) become :attr:`Observation.warnings`.
-
-    Raises
-    ------
-    ObservationError
-        Unknown keys, sites or segments, non-numeric, non-finite or absurd
-        coordinates (booleans are not numbers), parallel segments whose end
-        sites were not clicked, coincident clicks of two different sites,
-        clicks spanning less than :data:`MIN_EXTENT_PX`, an unknown
-        population, a bad image size, a ``depth`` that is not an object of
-        segment -> "toward"/"away".
-    """
-    name = _parse_header(data)
-    warnings: list[str] = []
-    landmarks = _parse_landmarks(data.get("landmarks"), warnings)
-    image = None
-    if data.get("image") is not None:
-        image = _image_size(data["image"])
-        warnings.extend(landmarks_outside(landmarks, image))
-    parallel = _parse_parallel(data.get("parallel"), landmarks)
-    population = data.get("population")
-    if population is None:
-        population = "ansur2"
-    if not isinstance(population, str) or population not in POPULATION_NAMES:
-        raise ObservationError(f"unknown population {_short(population)}; choose one of {', '.join(POPULATION_NAMES)}")
-    depth = _parse_depth(data.get("depth"))
-    return Observation(landmarks=landmarks, parallel=tuple(parallel), population=population,
-                       image=image, depth=depth, warnings=warnings, name=name)
-
-
-def _parse_header(data):
-    """The observation's keys, format and name (returned)."""
-    if not isinstance(data, dict):
-        raise ObservationError(f"an observation must be a JSON object, got {type(data).__name__}")
-    unknown = [k for k in data if k not in _KNOWN_KEYS]
-    if unknown:
-        raise ObservationError(
-            f"unknown key(s) {[str(k) for k in unknown[:10]]}{f' and {len(unknown) - 10} more' if len(unknown) > 10 else ''}"
-            f" in the observation; known keys: {sorted(_KNOWN_KEYS)}")
-    fmt = data.get("format", OBSERVATION_FORMAT)
-    if fmt != OBSERVATION_FORMAT:
-        hint = (" (that is an estimate, not an observation)"
-                if isinstance(fmt, str) and fmt.startswith("anthropose.estimate") else "")
-        raise ObservationError(f"format {_short(fmt)} is not supported: expected {OBSERVATION_FORMAT!r}{hint}")
-    name = data.get("name")
-    if name is not None and not isinstance(name, str):
-        raise ObservationError(f"'name' must be a string, got {_short(name)}")
-    return name
-
-
-def _parse_landmarks(raw, warnings) -> dict[str, np.ndarray]:
-    """Site -> pixel of the clicked sites (``lc``/``rc`` folded into ``sp``), checked for coincident clicks
-    and a measurable spread."""
+def _parse_landmarks(raw, warnings: list) -> dict[str, np.ndarray]:
+    """Site -> pixel of the clicks: checked, lc/rc folded into sp, distinct and spread out."""
     if not isinstance(raw, dict) or not raw:
         raise ObservationError("'landmarks' must be a non-empty object: site id -> [x, y] in pixels")
     landmarks: dict[str, np.ndarray] = {}
     for site, value in raw.items():
         if site not in sk.SITES:
             raise ObservationError(
-                f"unknown site {_short(site)}; sites are {', '.join(CLICKABLE_SITES)}")
-        if site == "pv":
+                f"unknown site {_short(site)}; sites are {', '.join(sk.OBSERVABLE_SITES)}")
+        if site in sk.DERIVED_SITES:
             raise ObservationError("'pv' (the pelvis centre) is not a visible landmark: click the hips 'lh' and 'rh'")
         if value is None or (isinstance(value, (list, tuple)) and len(value) == 0):
             continue  # an empty entry means "not clicked"
         landmarks[site] = _finite_point(site, value)
     # lc/rc sit at sp: fold them in.
-    for c in ("lc", "rc"):
+    for c, at in sk.COINCIDENT_SITES.items():
         if c in landmarks:
             p = landmarks.pop(c)
-            if "sp" not in landmarks:
-                landmarks["sp"] = p
-            elif np.linalg.norm(landmarks["sp"] - p) > 0.5:
-                warnings.append(f"'{c}' sits at 'sp' in this model; the click for '{c}' was ignored")
+            if at not in landmarks:
+                landmarks[at] = p
+            elif np.linalg.norm(landmarks[at] - p) > 0.5:
+                warnings.append(f"'{c}' sits at '{at}' in this model; the click for '{c}' was ignored")
     if not landmarks:
         raise ObservationError("no landmark was given: click at least the sites of two segments")
     names = list(landmarks)
@@ -257,8 +204,8 @@ def _parse_landmarks(raw, warnings) -> dict[str, np.ndarray]:
     return landmarks
 
 
-def _parse_parallel(parallel_raw, landmarks) -> list[str]:
-    """The segments marked parallel, each with its ends clicked and a projection of at least a pixel."""
+def _parse_parallel(parallel_raw, landmarks) -> tuple[str, ...]:
+    """The segments marked parallel: known, measurable from the clicks, each once."""
     if parallel_raw is None:
         parallel_raw = []
     if not isinstance(parallel_raw, (list, tuple)):
@@ -279,11 +226,11 @@ def _parse_parallel(parallel_raw, landmarks) -> list[str]:
                 "a segment parallel to the image shows its full length; unmark it")
         if seg not in parallel:
             parallel.append(seg)
-    return parallel
+    return tuple(parallel)
 
 
 def _parse_depth(depth_raw) -> dict[str, int]:
-    """Forced depth signs: segment -> +1 (toward the camera) / -1 (away); "" means not forced."""
+    """Segment -> forced depth sign (+1 toward the camera, -1 away); "" entries are free."""
     if depth_raw is None:
         depth_raw = {}
     if not isinstance(depth_raw, dict):
@@ -299,6 +246,60 @@ def _parse_depth(depth_raw) -> dict[str, int]:
             raise ObservationError(f"'depth' of {seg!r} must be \"toward\" or \"away\", got {_short(v)}")
         depth[seg] = 1 if v == "toward" else -1
     return depth
+
+
+def parse_observation(data) -> Observation:
+    """Validate an observation dict (``anthropose.observation/1``).
+
+    The one parser of the format: the CLI, the add-on and the harness all
+    call it.  Every field's type, range and finiteness is checked; problems
+    that do not stop an estimate (a landmark far outside the image, a
+    clavicle click away from ``sp``) become :attr:`Observation.warnings`.
+
+    Raises
+    ------
+    ObservationError
+        Unknown keys, sites or segments, non-numeric, non-finite or absurd
+        coordinates (booleans are not numbers), parallel segments whose end
+        sites were not clicked, coincident clicks of two different sites,
+        clicks spanning less than :data:`MIN_EXTENT_PX`, an unknown
+        population, a bad image size, a ``depth`` that is not an object of
+        segment -> "toward"/"away".
+    """
+    if not isinstance(data, dict):
+        raise ObservationError(f"an observation must be a JSON object, got {type(data).__name__}")
+    unknown = [k for k in data if k not in _KNOWN_KEYS]
+    if unknown:
+        raise ObservationError(
+            f"unknown key(s) {[str(k) for k in unknown[:10]]}{f' and {len(unknown) - 10} more' if len(unknown) > 10 else ''}"
+            f" in the observation; known keys: {sorted(_KNOWN_KEYS)}")
+    fmt = data.get("format", OBSERVATION_FORMAT)
+    if fmt != OBSERVATION_FORMAT:
+        hint = (" (that is an estimate, not an observation)"
+                if isinstance(fmt, str) and fmt.startswith("anthropose.estimate") else "")
+        raise ObservationError(f"format {_short(fmt)} is not supported: expected {OBSERVATION_FORMAT!r}{hint}")
+    name = data.get("name")
+    if name is not None and not isinstance(name, str):
+        raise ObservationError(f"'name' must be a string, got {_short(name)}")
+    warnings: list[str] = []
+
+    landmarks = _parse_landmarks(data.get("landmarks"), warnings)
+    image = None
+    if data.get("image") is not None:
+        image = _image_size(data["image"])
+        warnings.extend(landmarks_outside(landmarks, image))
+
+    parallel = _parse_parallel(data.get("parallel"), landmarks)
+    population = data.get("population")
+    if population is None:
+        population = DEFAULT_POPULATION
+    if not isinstance(population, str) or population not in POPULATION_NAMES:
+        raise ObservationError(f"unknown population {_short(population)}; choose one of {', '.join(POPULATION_NAMES)}")
+
+    depth = _parse_depth(data.get("depth"))
+
+    return Observation(landmarks=landmarks, parallel=parallel, population=population,
+                       image=image, depth=depth, warnings=warnings, name=name)
 
 
 def observation_to_dict(obs: Observation) -> dict:

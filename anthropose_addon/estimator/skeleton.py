@@ -211,6 +211,31 @@ PART_NAMES: dict[str, tuple[str, str]] = {
 
 #: Sites that coincide with another site by construction: ``lc``/``rc`` sit at ``sp``.
 COINCIDENT_SITES: dict[str, str] = {"lc": "sp", "rc": "sp"}
+#: Sites no one can click: the pelvis centre is the hips' midpoint, derived.
+DERIVED_SITES: tuple[str, ...] = ("pv",)
+#: Sites an observation may name: all but the derived ones (``lc``/``rc`` are accepted and become ``sp``).
+OBSERVABLE_SITES: tuple[str, ...] = tuple(s for s in SITES if s not in DERIVED_SITES)
+#: The distinct sites a user can click (the paper's 23 with lc/rc given as sp, plus the vertex: 22), in
+#: :data:`SITES` order.  The one list of "which sites can be clicked".
+CLICKABLE_SITES: tuple[str, ...] = tuple(s for s in OBSERVABLE_SITES if s not in COINCIDENT_SITES)
+
+
+def canonical_site(site: str) -> str:
+    """The clickable site standing for ``site``: ``sp`` for ``lc``/``rc``, else ``site`` itself."""
+    return COINCIDENT_SITES.get(site, site)
+
+
+def segment_sites(segment_id: str) -> tuple[str, str]:
+    """The (proximal, distal) sites of a segment as they are clicked (:func:`canonical_site` of each).
+
+    Their pixels measure the segment's image; ``pv`` (the hips' midpoint) is not clicked itself.
+    """
+    s = segment(segment_id)
+    return canonical_site(s.proximal), canonical_site(s.distal)
+
+
+__all__ += ["COINCIDENT_SITES", "DERIVED_SITES", "OBSERVABLE_SITES", "CLICKABLE_SITES", "canonical_site",
+            "segment_sites"]
 
 #: Left/right segment pairs whose length ratio is held near 1 (§4.3).
 SYMMETRIC_PAIRS: tuple[tuple[str, str], ...] = (
@@ -460,7 +485,7 @@ def _rigid_bodies() -> tuple[RigidBody, ...]:
     members: dict[str, list[str]] = {}
     for s in SEGMENTS:
         m = members.setdefault(rigid_parent[s.id], [])
-        for site in (COINCIDENT_SITES.get(s.proximal, s.proximal), s.distal):
+        for site in segment_sites(s.id):
             if site not in m and site != "pv":
                 m.append(site)
     children: dict[str | None, list[str]] = {}
@@ -486,15 +511,8 @@ RIGID_BODIES: tuple[RigidBody, ...] = _rigid_bodies()
 def site_chain(site: str) -> int:
     """Index in :data:`CHAINS` of the limb a site ends: the chain of the segment whose distal end it is
     (the root ``wt`` and the sites coincident with ``sp`` are the torso's)."""
-    seg = segment_of_site(COINCIDENT_SITES.get(site, site))
+    seg = segment_of_site(canonical_site(site))
     return CHAINS.index(seg.chain if seg is not None else SEGMENTS[0].chain)
-
-
-def segment_sites(segment_id: str) -> tuple[str, str]:
-    """The clickable sites at a segment's two ends, ``(proximal, distal)``, a coincident proximal site read as
-    its twin (:data:`COINCIDENT_SITES`: the clavicles start at ``sp``)."""
-    s = _SEGMENT_BY_ID[segment_id]
-    return COINCIDENT_SITES.get(s.proximal, s.proximal), s.distal
 
 
 def joint_chain(joint_id: str) -> int:

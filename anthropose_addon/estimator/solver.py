@@ -2,18 +2,15 @@
 
 Step 3 (§4.4, initial poses) is :mod:`.step3_initial_poses`; Step 4 (§4.3, the constrained
 minimisation, the ranking and the warm re-solve) is :mod:`.step4_minimise`, over the objective of
-:mod:`.objective` and the parameter vector of :mod:`.layout`.  This module re-exports what
-``api._build_problem`` reads (the problem and Step 4's weights) so that Step 2 needs one import.
+:mod:`.objective` and the parameter vector of :mod:`.layout`.
 """
 
 from __future__ import annotations
 
-from .kinematics import KINEMATICS as KIN  # noqa: F401  (api._build_problem reads it here)
 from . import step4_minimise as s4
 from .problem import Problem
 from .step3_initial_poses import initial_poses, initial_scale, initial_translation
-from .step4_minimise import (FLAT_WEIGHT, PARALLEL_WEIGHT, POSE_PRIOR_FIT, ROBUST_FRACTION,  # noqa: F401
-                             Hypothesis, warm_solve)
+from .step4_minimise import Hypothesis, warm_solve
 
 __all__ = ["Problem", "Hypothesis", "solve", "warm_solve", "initial_scale"]
 
