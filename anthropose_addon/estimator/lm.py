@@ -77,7 +77,7 @@ def _damped_step(H, g, lam, step_limited, max_step):
     return step
 
 
-def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-4, step_limited=None, max_step=0.5) -> LMResult:
+def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-3, step_limited=None, max_step=0.5) -> LMResult:
     """Levenberg-Marquardt on a batch of independent least-squares problems ("lanes").
 
     Parameters

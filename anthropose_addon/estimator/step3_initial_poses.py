@@ -31,7 +31,13 @@ from .priors import load_pose_prior
 from .problem import Problem, pose
 
 __all__ = ["Edge", "Candidates", "make_edges", "initial_scale", "initial_translation", "start_vector",
-           "torso_hypotheses", "initial_poses", "limb_options", "CHAIN_DOFS", "N_CHAINS"]
+           "torso_hypotheses", "initial_poses", "limb_options", "CHAIN_DOFS", "N_CHAINS", "STEP3_ITER"]
+
+#: LM iterations of each Step-3 fit (torsos, limb lanes).  The lanes only need to reach the basin of their
+#: sign choice: bench (render_configs/bench.toml, 400 trials, 100 per group) with 15 here, 20 in Step 4 and 8
+#: in the polish instead of 30/40/15: top-1 paired median change -0.02..+0.02 points in all four groups
+#: (bootstrap CIs include 0), residual evaluations per cold solve 352 -> 188.
+STEP3_ITER = 15
 
 _SITE = {s: i for i, s in enumerate(sk.SITES)}
 _DOF = {d: i for i, d in enumerate(sk.DOF_IDS)}
@@ -236,7 +242,7 @@ def torso_hypotheses(prob: Problem, s, t, edges):
     return seeds, np.array(targets)
 
 
-def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=30, torso_prior=1.0,
+def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=None, torso_prior=1.0,
                   free_torso_lengths=True):
     """Step 3 (§4.4): whole-body starting poses, best first.
 
@@ -262,6 +268,7 @@ def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=
     # Step 3 judges depth choices by the clicks, the limits and the initial lengths alone; the
     # population prior on proportions belongs to Step 4.
     prob = dataclasses.replace(prob, proportion_weight=0.0)
+    max_iter = STEP3_ITER if max_iter is None else max_iter
     RA = np.array(seeds)
     XA, costA = fit_torsos(prob, s, t, edges, RA, base_targets, max_iter, torso_prior, free_torso_lengths)
     keep = _distinct_torsos(prob, XA, costA, RA, max_seeds)
@@ -271,7 +278,7 @@ def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=
     return cand
 
 
-def fit_torsos(prob: Problem, s, t, edges, RA, base_targets, max_iter=30, torso_prior=1.0,
+def fit_torsos(prob: Problem, s, t, edges, RA, base_targets, max_iter=STEP3_ITER, torso_prior=1.0,
                free_torso_lengths=True):
     """Phase A of Step 3: the torso of every seed fitted to the torso's clicks and depth targets.
 
@@ -362,7 +369,7 @@ def _chain_costs(prob: Problem, objB: Objective, XB, edges):
     return chain_cost
 
 
-def limb_options(prob: Problem, edges, XA, RA, base_targets, max_candidates=12, max_iter=30, per_limb=3):
+def limb_options(prob: Problem, edges, XA, RA, base_targets, max_candidates=12, max_iter=None, per_limb=3):
     """Phase B of Step 3: with each torso fixed, every limb under every sign choice of its segments.
 
     Lane b of a torso gives limb c its option ``b mod 2^k_c`` (k_c <= 3 deepest branching segments), so
@@ -392,7 +399,7 @@ def limb_options(prob: Problem, edges, XA, RA, base_targets, max_candidates=12, 
     freeB = np.zeros(LAYOUT.size, dtype=bool)
     freeB[LAYOUT.theta] = CHAIN_DOFS[1:].any(axis=0)
     objB = Objective(prob, RB, edges, targets)
-    XB = objB.minimise(XB, freeB, max_iter=max_iter).x
+    XB = objB.minimise(XB, freeB, max_iter=STEP3_ITER if max_iter is None else max_iter).x
     chain_cost = _chain_costs(prob, objB, XB, edges)
     cands = _combine_options(chain_cost, lane_option, n_opt, S, C, per_limb)[:max_candidates]
     Xc = np.empty((len(cands), LAYOUT.size))

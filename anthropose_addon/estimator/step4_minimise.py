@@ -44,8 +44,9 @@ REBRANCH_CANDIDATES = 8
 #: it raised the true sign pattern among the K from 25/20 to 32/24 %, but its 8 candidates then went to hand and
 #: head signs and lost a limb's better branch on a MediaPipe observation (top-1 16 px RMS instead of 7.3 px).
 REBRANCH_MINOR = False
-#: Iterations of the final fit to the clicks, least depth off, each hypothesis held to its depth signs (0: none).
-POLISH_ITER = 15
+#: Iterations of the final fit to the clicks, least depth off, each hypothesis held to its depth signs (0: none);
+#: 8 rather than 15 for speed, within noise on the bench (see step3_initial_poses.STEP3_ITER).
+POLISH_ITER = 8
 #: With segments marked parallel, the final fit frees the scale as well as the lengths (the marks measure it):
 #: bench, LSP clicks with marks, 100 cases: the ratio of two marked segments 4.9 -> 3.9 % off, top-1 3D
 #: 3.2 -> 3.4 %.  Without marks it holds least depth's scale (freeing it there: top-1 3.7 -> 4.1 %).
@@ -216,8 +217,7 @@ def rebranch(prob: Problem, h: Hypothesis, max_candidates, max_iter=40, free_len
         return []
     P = pose(prob2, x[None], h.R_ref[None])[1][0]
     base = np.array([[e.forced * e.dz if e.forced else P[e.j, 2] - P[e.i, 2] for e in edges]])
-    cand = limb_options(prob2, edges, x[None], h.R_ref[None], base, max_candidates=max_candidates,
-                        max_iter=max_iter)
+    cand = limb_options(prob2, edges, x[None], h.R_ref[None], base, max_candidates=max_candidates)
     keep = [e for e in edges if e.branch]
     X, cost = _fit_and_polish(prob2, cand.X, cand.R_ref, keep, free_lengths, max_iter)
     return describe(prob2, X, cand.R_ref, cost, cand.score)
