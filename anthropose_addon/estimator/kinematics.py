@@ -218,7 +218,7 @@ class Kinematics:
         self._axis_col = self.dof_axes[:, :, None]
         self._type_site_seg = self.type_matrix[:, None, :] * self.length_moved.T[None, :, :]   # (13, 25, 22)
 
-    def angle_jacobian(self, P, axes, pivots, dofs=None, sites=None):
+    def angle_jacobian(self, P, axes, pivots, dofs=None, sites=None, mask=None):
         """dP/dθ: ``w_k x (p - c_k)`` for downstream sites, zero elsewhere.
 
         Parameters
@@ -227,6 +227,8 @@ class Kinematics:
         axes, pivots : ndarray, shape (B, 41, 3)
         dofs, sites : ndarray of int, optional
             Only these DOFs (default all 41) and sites (default all 25).
+        mask : ndarray, shape (1, len(dofs), len(sites), 1), optional
+            ``dof_moved`` of those DOFs and sites as floats, when the caller keeps it.
 
         Returns
         -------
@@ -235,7 +237,7 @@ class Kinematics:
         k = np.arange(N_DOF) if dofs is None else np.asarray(dofs)
         S = np.arange(N_SITES) if sites is None else np.asarray(sites)
         J = cross(axes[:, k, None, :], P[:, None, S] - pivots[:, k, None, :])
-        J *= self.dof_moved[np.ix_(k, S)][None, :, :, None]
+        J *= self.dof_moved[np.ix_(k, S)][None, :, :, None] if mask is None else mask
         return J
 
     def log_length_jacobian(self, lengths, R, types=None, sites=None):

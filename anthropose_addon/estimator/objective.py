@@ -35,6 +35,7 @@ from . import skeleton as sk
 __all__ = ["Objective", "Rows", "STATURE_COEF"]
 
 N_DOF, N_TYPES = LAYOUT.n_dof, LAYOUT.n_types
+_FLIP_Y = np.array([1.0, -1.0])[:, None]            # (2, 1): image v grows down while camera y grows up
 #: model_stature() as a linear form of the 22 lengths.
 STATURE_COEF = np.array([sk.model_stature(np.eye(len(sk.SEGMENTS))[i]) for i in range(len(sk.SEGMENTS))])
 
@@ -53,6 +54,29 @@ class Rows:
     J: np.ndarray = None
     diag: tuple = None
     r_normal: np.ndarray = None
+
+
+class JacobianPlan:
+    """Index tables of one set of free parameters and sites, computed once per minimisation rather than
+    at every objective call: the columns of the free parameters, which of them are root rotations, angles
+    and log-lengths, the sites' positions and the angles' downstream-site mask."""
+
+    def __init__(self, free, sites):
+        free = np.asarray(free)
+        self.nf = free.size
+        self.col = -np.ones(LAYOUT.size, dtype=int)      # column of each parameter among the free ones
+        self.col[free] = np.arange(self.nf)
+        self.pose_cols = np.flatnonzero(free >= LAYOUT.pose_start)
+        q = free[self.pose_cols] - LAYOUT.pose_start
+        self.q = q
+        self.S = np.unique(np.asarray(sites, dtype=int))
+        self.pos = np.full(len(sk.SITES), -1)
+        self.pos[self.S] = np.arange(self.S.size)
+        self.qr = np.flatnonzero(q < 3)
+        self.qa = np.flatnonzero((q >= 3) & (q < 3 + N_DOF))
+        self.ql = np.flatnonzero(q >= 3 + N_DOF)
+        self.q_root, self.q_dof, self.q_type = q[self.qr], q[self.qa] - 3, q[self.ql] - 3 - N_DOF
+        self.dof_mask = KIN.dof_moved[np.ix_(self.q_dof, self.S)][None, :, :, None].astype(float)
 
 
 class Evaluation:
@@ -74,36 +98,33 @@ class Evaluation:
             self.P, self.R = KIN.evaluate_batch(self.L, self.theta, R0, jacobian=False)
             return
         self.P, self.R, axes, pivots = KIN.evaluate_batch(self.L, self.theta, R0)
-        free = np.asarray(free)
-        self.nf = free.size
-        self.col = -np.ones(LAYOUT.size, dtype=int)      # column of each parameter among the free ones
-        self.col[free] = np.arange(self.nf)
-        self.pose_cols = np.flatnonzero(free >= LAYOUT.pose_start)
-        S = np.unique(np.asarray(sites, dtype=int))
-        self._where = {site: k for k, site in enumerate(S)}
-        self._G = self._site_jacobian(root_axes, axes, pivots, free[self.pose_cols] - LAYOUT.pose_start, S)
+        plan = sites if isinstance(sites, JacobianPlan) else JacobianPlan(free, sites)
+        self.nf, self.col, self.pose_cols, self._pos = plan.nf, plan.col, plan.pose_cols, plan.pos
+        self._G = self._site_jacobian(root_axes, axes, pivots, plan)
 
-    def _site_jacobian(self, root_axes, axes, pivots, q, S):
-        """d(sites S)/d(pose parameters q), shape (B, len(q), len(S), 3).
+    def _site_jacobian(self, root_axes, axes, pivots, plan):
+        """d(sites)/d(free pose parameters), shape (B, |q|, |S|, 3) for the plan's sites S.
 
-        ``q`` indexes [root rotation (3), angles (41), log-lengths (13)] (the parameter vector past the
-        camera).  Only the requested parameters and sites are computed.
+        The pose parameters are [root rotation (3), angles (41), log-lengths (13)] (the parameter vector
+        past the camera); only the free ones and the sites some block reads are computed.
         """
-        G = np.zeros((self.B, len(q), len(S), 3))
-        qr = np.flatnonzero(q < 3)
-        if qr.size:
-            G[:, qr] = cross(root_axes[:, q[qr], None, :], self.P[:, None, S])
-        qa = np.flatnonzero((q >= 3) & (q < 3 + N_DOF))
-        if qa.size:
-            G[:, qa] = KIN.angle_jacobian(self.P, axes, pivots, dofs=q[qa] - 3, sites=S)
-        ql = np.flatnonzero(q >= 3 + N_DOF)
-        if ql.size:
-            G[:, ql] = KIN.log_length_jacobian(self.L, self.R, types=q[ql] - 3 - N_DOF, sites=S)
+        S = plan.S
+        G = np.empty((self.B, plan.q.size, S.size, 3))
+        if plan.qr.size:
+            G[:, plan.qr] = cross(root_axes[:, plan.q_root, None, :], self.P[:, None, S])
+        if plan.qa.size:
+            G[:, plan.qa] = KIN.angle_jacobian(self.P, axes, pivots, dofs=plan.q_dof, sites=S, mask=plan.dof_mask)
+        if plan.ql.size:
+            G[:, plan.ql] = KIN.log_length_jacobian(self.L, self.R, types=plan.q_type, sites=S)
         return G
 
     def pose_jacobian(self, sites, comp):
         """d(coordinate ``comp`` of ``sites``)/d(free pose parameters), shape (B, len(sites), |free pose|)."""
-        return np.moveaxis(self._G[:, :, [self._where[x] for x in sites], comp], 1, 2)
+        return np.moveaxis(self._G[:, :, self._pos[sites], comp], 1, 2)
+
+    def pose_jacobian_xy(self, sites):
+        """d(x, y of ``sites``)/d(free pose parameters), shape (B, len(sites), 2, |free pose|)."""
+        return self._G[:, :, self._pos[sites], :2].transpose(0, 2, 3, 1)
 
     def length_rows(self, Ju):
         """Dense Jacobian (B, k, p) of rows that depend on the log-lengths only, from ``Ju`` (B, k, 13)."""
@@ -158,8 +179,7 @@ class ImageBlock:
         if c[LAYOUT.ty] >= 0:
             J[:, :, 1, c[LAYOUT.ty]] = 1.0
         # the camera is linear: d(u, v) = s (dx, -dy)
-        J[:, :, 0, ev.pose_cols] = ev.s[:, None, None] * ev.pose_jacobian(o, 0)
-        J[:, :, 1, ev.pose_cols] = -ev.s[:, None, None] * ev.pose_jacobian(o, 1)
+        J[:, :, :, ev.pose_cols] = (ev.s[:, None, None, None] * _FLIP_Y) * ev.pose_jacobian_xy(o)
         if wg is None:
             return Rows(r, J.reshape(B, self.size, ev.nf))
         J *= wg[:, :, None, None]
@@ -326,24 +346,31 @@ class RatioBlock:
     sites = ()
 
     def __init__(self, prob: Problem):
-        self.ratios, self.weight, self.size = prob.ratios, prob.ratio_weight, len(prob.ratios)
+        self.weight, self.size = prob.ratio_weight, len(prob.ratios)
+        n_seg = len(sk.SEGMENTS)
+        # numerator and denominator of every ratio as 0/1 rows over the segments: one product for all
+        self.num = np.zeros((self.size, n_seg))
+        self.den = np.zeros((self.size, n_seg))
+        for k, (num, den, _, _) in enumerate(prob.ratios):
+            self.num[k, num] = 1.0
+            self.den[k, den] = 1.0
+        self.lo = np.array([r[2] for r in prob.ratios], dtype=float)
+        self.hi = np.array([r[3] for r in prob.ratios], dtype=float)
 
     def rows(self, ev):
         L = ev.L
-        r = np.zeros((ev.B, self.size))
-        Ju = np.zeros((ev.B, self.size, N_TYPES))
-        for k, (num, den, lo, hi) in enumerate(self.ratios):
-            Ln = L[:, num].sum(axis=1)
-            Ld = L[:, den].sum(axis=1)
-            lr = np.log(Ln) - np.log(Ld)
-            v = np.where(lr > hi, lr - hi, np.where(lr < lo, lr - lo, 0.0))
-            r[:, k] = self.weight * v
-            if ev.jac:
-                # d lr / d u_t = sum_{seg in num of type t} L_seg / Ln - (same for den)
-                dn = (L[:, num] / Ln[:, None]) @ KIN.type_matrix[:, num].T
-                dd = (L[:, den] / Ld[:, None]) @ KIN.type_matrix[:, den].T
-                Ju[:, k] = self.weight * (v != 0)[:, None] * (dn - dd)
-        return Rows(r, ev.length_rows(Ju) if ev.jac else None)
+        Ln, Ld = L @ self.num.T, L @ self.den.T                         # (B, K)
+        lr = np.log(Ln) - np.log(Ld)
+        v = lr - np.clip(lr, self.lo, self.hi)
+        r = self.weight * v
+        if not ev.jac:
+            return Rows(r)
+        # d lr / d u_t = sum_{seg in num of type t} L_seg / Ln - (same for den)
+        T = KIN.type_matrix.T                                           # (22, 13)
+        dn = ((L[:, None, :] * self.num[None]) / Ln[..., None]) @ T
+        dd = ((L[:, None, :] * self.den[None]) / Ld[..., None]) @ T
+        Ju = (self.weight * (v != 0))[..., None] * (dn - dd)
+        return Rows(r, ev.length_rows(Ju))
 
 
 class ProportionBlock:
@@ -432,14 +459,21 @@ class Objective:
             k += blk.size
         self.size = k
         self._sites = np.concatenate([np.asarray(blk.sites, dtype=int) for blk in b])
+        self._plan_key = self._plan_value = None
 
     def block(self, r, name):
         """The rows (B, k) of block ``name`` in stacked residuals ``r`` (B, size)."""
         return r[:, self.offsets[name]]
 
+    def _plan(self, free):
+        key = np.asarray(free).tobytes()
+        if self._plan_key != key:
+            self._plan_key, self._plan_value = key, JacobianPlan(free, self._sites)
+        return self._plan_value
+
     def _evaluate(self, X, lanes, free):
         lanes = np.arange(X.shape[0]) if lanes is None else lanes
-        ev = Evaluation(self.prob, X, self.R_ref[lanes], lanes, free, self._sites if free is not None else ())
+        ev = Evaluation(self.prob, X, self.R_ref[lanes], lanes, free, self._plan(free) if free is not None else ())
         return ev, [blk.rows(ev) for blk in self.blocks]
 
     def residuals(self, X, lanes=None):

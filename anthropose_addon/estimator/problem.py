@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import skeleton as sk
-from .kinematics import KINEMATICS as KIN, rotation_matrix
+from .kinematics import KINEMATICS as KIN, axis_rotations
 from .layout import LAYOUT
 
 __all__ = ["Problem", "pose", "root_rotation"]
@@ -88,6 +88,9 @@ class Problem:
         return self.lengths0[None, :] * np.exp(X[:, LAYOUT.lengths][:, KIN.type_of_segment])
 
 
+_XYZ = np.arange(3)
+
+
 def root_rotation(R_ref, r):
     """Global rotation ``R0 = R_ref Rx(r1) Ry(r2) Rz(r3)`` and its three rotation axes in the camera frame.
 
@@ -102,10 +105,7 @@ def root_rotation(R_ref, r):
     axes : ndarray, shape (B, 3, 3)
         Row k is the world axis of rotation ``r_k`` (for ``d(R0 p)/d r_k = axis_k x R0 p``).
     """
-    B = r.shape[0]
-    Rx = rotation_matrix(np.broadcast_to([1.0, 0, 0], (B, 3)), r[:, 0])
-    Ry = rotation_matrix(np.broadcast_to([0, 1.0, 0], (B, 3)), r[:, 1])
-    Rz = rotation_matrix(np.broadcast_to([0, 0, 1.0], (B, 3)), r[:, 2])
+    Rx, Ry, Rz = np.moveaxis(axis_rotations(_XYZ, r), 1, 0)          # three (B, 3, 3)
     A1 = R_ref
     A2 = A1 @ Rx
     A3 = A2 @ Ry
