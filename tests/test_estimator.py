@@ -201,6 +201,72 @@ def test_warm_start_after_a_drag_and_a_flip():
     assert cold["depth"][seg] in (flipped, "")
 
 
+def _flipped(h, seg):
+    return "away" if h["depth"][seg] == "toward" else "toward"
+
+
+@pytest.fixture(scope="module")
+def flip_case():
+    """Seed 12: both forearms lie out of the image plane, and each can be mirrored within the joint limits."""
+    obs, *_ = synthetic(12)
+    best = estimate(obs)["hypotheses"][0]
+    assert best["depth"]["LLA"] and best["depth"]["RLA"]
+    return obs, best
+
+
+def _warm_only(monkeypatch):
+    """The cold search fails the test: the result must come from the warm re-solve (solver.warm_solve)."""
+    def cold(*a, **k):
+        raise AssertionError("the warm re-solve fell back to the cold search")
+    monkeypatch.setattr(so, "solve", cold)
+
+
+def test_two_sequential_warm_flips_keep_both(flip_case, monkeypatch):
+    obs, best = flip_case
+    _warm_only(monkeypatch)
+    first = {"LLA": _flipped(best, "LLA")}
+    h1 = estimate(dict(obs, depth=first), warm_start=best)["hypotheses"][0]
+    assert h1["depth"]["LLA"] == first["LLA"]
+    # the second flip listed first: every forced segment counts, not only the last one of the dict
+    both = {"RLA": _flipped(best, "RLA"), **first}
+    h2 = estimate(dict(obs, depth=both), warm_start=h1)["hypotheses"][0]
+    assert {s: h2["depth"][s] for s in both} == both
+
+
+def test_warm_flip_keeps_another_forced_segment(flip_case, monkeypatch):
+    obs, best = flip_case
+    _warm_only(monkeypatch)
+    depth = {"LLA": _flipped(best, "LLA"), "RLA": best["depth"]["RLA"]}  # RLA forced as it lies
+    h = estimate(dict(obs, depth=depth), warm_start=best)["hypotheses"][0]
+    assert {s: h["depth"][s] for s in depth} == depth
+
+
+def test_warm_flip_and_cold_solve_agree_on_forced_signs(flip_case):
+    obs, best = flip_case
+    depth = {"RLA": _flipped(best, "RLA"), "LLA": _flipped(best, "LLA")}
+    fobs = dict(obs, depth=depth)
+    warm = estimate(fobs, warm_start=best)["hypotheses"][0]
+    cold = estimate(fobs)["hypotheses"][0]
+    assert {s: warm["depth"][s] for s in depth} == {s: cold["depth"][s] for s in depth} == depth
+
+
+def test_flip_edges_refits_only_chains_that_lie_the_wrong_way(flip_case):
+    from anthropose_addon.estimator import api
+    from anthropose_addon.estimator.formats import parse_observation
+    obs, best = flip_case
+    depth = {"LLA": _flipped(best, "LLA"), "RLA": best["depth"]["RLA"]}
+    o = api.check_options()
+    p = parse_observation(dict(obs, depth=depth))
+    prob, *_ = api._build_problem(p, o, [])
+    x, R = api._warm_vector(prob, best)
+    flips = api._flip_edges(prob, x, R, tuple(p.depth))
+    assert [chain for *_, chain in flips] == [so.SITE_CHAIN["lw"]]   # the left arm only
+    edges, targets, _ = flips[0]
+    k = next(i for i, e in enumerate(edges) if e.body == "LLA")
+    assert np.sign(targets[k]) == (1 if depth["LLA"] == "toward" else -1)
+    assert api._flip_edges(prob, x, R, ("RLA",)) is None   # honoured already: a plain warm re-solve
+
+
 @pytest.mark.parametrize("method", ["paper", "unconstrained", "taylor"])
 def test_methods_side_by_side(method):
     obs, *_ = synthetic(9)

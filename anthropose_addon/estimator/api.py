@@ -292,23 +292,37 @@ def _warm_vector(prob: so.Problem, hyp: dict):
     return x, R
 
 
-def _flip_edges(prob: so.Problem, x, R, seg_id):
-    """Depth targets that keep every segment of a chain as it is but the flipped one."""
+def _flip_edges(prob: so.Problem, x, R, seg_ids):
+    """Depth targets that re-fit the limb of every forced segment the start pose does not honour.
+
+    ``seg_ids``: the forced segments (one id or several; one not in ``prob.forced`` is flipped from how it
+    lies).  On each chain holding one of them that lies the wrong way (or within 1 degree of the image), every
+    clicked pair keeps its present depth sign but the forced segments, which get their forced sign (one already
+    honoured too, so an earlier flip on the same limb stays).  Returns a list of ``(edges, targets, chain)``,
+    one per chain to re-fit, or None when the start pose honours them all.
+    """
+    seg_ids = (seg_ids,) if isinstance(seg_ids, str) else tuple(seg_ids)
     s = math.exp(x[so.I_LOGS])
     edges = so.make_edges(prob, s)
     L, P, *_ = so._pose(prob, x[None], R[None])
-    chain = None
+    P = P[0]
     targets = np.zeros(len(edges))
+    wrong = set()
     for k, e in enumerate(edges):
-        cur = P[0, e.j, 2] - P[0, e.i, 2]
+        cur = P[e.j, 2] - P[e.i, 2]
         targets[k] = math.copysign(e.dz, cur)
-        if e.body == seg_id:
-            chain = e.chain
-            targets[k] = prob.forced.get(seg_id, -np.sign(cur) or 1.0) * e.dz
-    if chain is None:
-        return None
-    keep = [k for k, e in enumerate(edges) if e.chain == chain]
-    return [edges[k] for k in keep], targets[keep], chain
+        # a forced segment's own pair (make_edges marks it), or any pair of a listed body not forced
+        want = e.forced or (-np.sign(cur) or 1.0 if e.body in seg_ids and e.body not in prob.forced else 0)
+        if not want:
+            continue
+        targets[k] = want * e.dz
+        if e.body in seg_ids and cur * want <= math.sin(math.radians(1.0)) * np.linalg.norm(P[e.j] - P[e.i]):
+            wrong.add(e.chain)
+    out = []
+    for chain in sorted(wrong):
+        keep = [k for k, e in enumerate(edges) if e.chain == chain]
+        out.append(([edges[k] for k in keep], targets[keep], chain))
+    return out or None
 
 
 def _depth_sign(h: so.Hypothesis, seg: str, min_deg=1.0) -> int:
@@ -335,10 +349,7 @@ def _solve(prob, obs, o, s0):
         # prior are absolute, so nothing else changes).
         prob = dataclasses.replace(prob, lengths0=L)
         x, R = _warm_vector(prob, warm)
-        flip = None
-        for seg in obs.depth:
-            flip = _flip_edges(prob, x, R, seg)
-        h = so.warm_solve(prob, x, R, flip_chain_edges=flip)
+        h = so.warm_solve(prob, x, R, flip_chain_edges=_flip_edges(prob, x, R, tuple(obs.depth)))
         if all(_depth_sign(h, seg) == sign for seg, sign in obs.depth.items()):
             return [h]
         # The mirrored limb was out of reach from the previous pose: search again from scratch with the

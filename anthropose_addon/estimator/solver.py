@@ -1080,20 +1080,25 @@ def _within_limits(prob: Problem, X, R_ref):
 
 
 def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_chain_edges=None):
-    """Re-solve from a previous hypothesis (a dragged landmark, a flipped segment)."""
+    """Re-solve from a previous hypothesis (a dragged landmark, flipped segments).
+
+    ``flip_chain_edges``: ``(edges, targets, chain)`` or a list of them (``api._flip_edges``): each chain is
+    re-fitted to its depth targets first, the others held where they are.
+    """
     X = np.asarray(x, dtype=float)[None, :]
     R = np.asarray(R_ref, dtype=float)[None]
-    if flip_chain_edges is not None:
+    if isinstance(flip_chain_edges, tuple):
+        flip_chain_edges = [flip_chain_edges]
+    for edges, targets, chain in flip_chain_edges or ():
         # Re-fit the flipped segment's limb to its new depth targets, from where it is and from the
         # neutral start (the mirrored pose is often far from the current one), and keep the better.
-        edges, targets, chain = flip_chain_edges
         free = np.zeros(N_PARAMS, dtype=bool)
         free[I_THETA] = CHAIN_DOFS[chain]
         X2 = np.repeat(X, 2, axis=0)
         X2[1, I_THETA][CHAIN_DOFS[chain]] = start_vector(1.0, (0.0, 0.0))[I_THETA][CHAIN_DOFS[chain]]
         R2 = np.repeat(R, 2, axis=0)
 
-        def fun(Z, lanes, free):
+        def fun(Z, lanes, free, edges=edges, targets=targets):
             return residuals(prob, Z, R2[lanes], edges, np.repeat(targets[None, :], len(lanes), axis=0), free=free)
 
         X2, c2 = levenberg_marquardt(fun, X2, free, max_iter=max_iter)
