@@ -221,6 +221,15 @@ def _warm_only(monkeypatch):
     monkeypatch.setattr(so, "solve", cold)
 
 
+def test_warm_re_solve_of_an_unchanged_observation_stays(flip_case):
+    """The drag's re-solve: from the cold solve's best, with nothing moved, it stays there (it used to drift to
+    least depth's optimum: forearms and clavicles 12 % shorter, the cost doubled, the rig jumping at the first move)."""
+    obs, best = flip_case
+    h = estimate(obs, warm_start=best)["hypotheses"][0]
+    assert max(abs(h["lengths"][s] / best["lengths"][s] - 1) for s in best["lengths"]) < 0.01
+    assert h["cost"] <= 1.05 * best["cost"] + 1.0
+
+
 def test_two_sequential_warm_flips_keep_both(flip_case, monkeypatch):
     obs, best = flip_case
     _warm_only(monkeypatch)

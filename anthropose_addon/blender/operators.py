@@ -14,7 +14,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..estimator import fileio, skeleton
 from ..estimator.errors import AnthroposeError
-from . import overlay, props, state
+from . import drag, overlay, props, state
 from .state import UserError
 
 _ACTIVE_PLACEMENT = {"site": None}
@@ -227,7 +227,8 @@ def _finish_estimate(op, context, est, success_msg):
     for w in est.get("warnings", [])[:5]:
         op.report({"WARNING"}, f"Estimator: {w}")
     h = est["hypotheses"][0]
-    op.report({"INFO"}, f"{success_msg}: {len(est['hypotheses'])} hypotheses, best RMS "
+    n = len(est["hypotheses"])
+    op.report({"INFO"}, f"{success_msg}: {n} hypothes{'is' if n == 1 else 'es'}, best RMS "
                         f"{float(h.get('rms_px', 0)):.1f} px; armature '{obj.name}' is active")
     return {"FINISHED"}
 
@@ -248,10 +249,14 @@ class _EstimateBase:
     def success_message(self):
         return "Estimated"
 
+    def warm_start(self):
+        """The hypothesis to re-solve from (after prepare()), or None to search from scratch."""
+        return None
+
     def execute(self, context):
         try:
             obs = self.prepare(context)
-            est = state.run_estimator(obs, _max_hypotheses(context))
+            est = state.run_estimator(obs, _max_hypotheses(context), warm_start=self.warm_start())
         except UserError as e:
             self.report({"ERROR"}, f"{self.bl_label} failed: {e}")
             return {"CANCELLED"}
@@ -267,10 +272,11 @@ class _EstimateBase:
             return {"CANCELLED"}
         self._result = {}
         n = _max_hypotheses(context)
+        warm = self.warm_start()
 
         def work():
             try:
-                self._result["estimate"] = state.run_estimator(obs, n)
+                self._result["estimate"] = state.run_estimator(obs, n, warm_start=warm)
             except UserError as e:
                 self._result["error"] = str(e)
             except Exception as e:  # an estimator bug: still a report, not a traceback
@@ -316,7 +322,8 @@ class ANTHROPOSE_OT_estimate(_EstimateBase, bpy.types.Operator):
 
 
 class ANTHROPOSE_OT_flip_segment(_EstimateBase, bpy.types.Operator):
-    """Flip the segment toward/away from the camera and re-solve with that choice forced"""
+    """Flip the segment toward/away from the camera and re-solve from the shown pose with that choice forced
+    (every segment flipped before stays as it was forced)"""
     bl_idname = "anthropose.flip_segment"
     bl_label = "Flip Segment"
     bl_options = {"REGISTER", "UNDO"}
@@ -333,7 +340,11 @@ class ANTHROPOSE_OT_flip_segment(_EstimateBase, bpy.types.Operator):
         self._new_depth = "away" if now == "toward" else "toward"
         obs = state.observation_from_settings(settings)
         obs.setdefault("depth", {})[self.segment] = self._new_depth
+        self._warm = hyp
         return obs
+
+    def warm_start(self):
+        return getattr(self, "_warm", None)
 
     def success_message(self):
         return f"{self.segment} flipped {self._new_depth} the camera"
@@ -399,15 +410,26 @@ class ANTHROPOSE_OT_select_hypothesis(bpy.types.Operator):
 
 
 # --- modal landmark placement -----------------------------------------------------
-HELP = "click: place  drag: move  S: skip  Backspace: undo  P: parallel (segment under mouse)  Enter/Esc: done"
+HELP = ("click: place  drag: move (the rig follows)  S: skip  Backspace: undo  P: parallel (segment under mouse)  "
+        "Enter/Esc: done")
 PICK_RADIUS_PX = 10.0
 
 
+def push_undo(message):
+    """One step on Blender's undo stack (Place Landmarks pushes its own: one per drag, one for the clicks)."""
+    try:
+        if bpy.ops.ed.undo_push.poll():
+            bpy.ops.ed.undo_push(message=message)
+    except RuntimeError:  # no undo stack in this context: the change is kept all the same
+        pass
+
+
 class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
-    """Click the person's landmarks on the photo in a guided order"""
+    """Click the person's landmarks on the photo in a guided order; drag one to move it (the rig follows)"""
     bl_idname = "anthropose.place_landmarks"
     bl_label = "Place Landmarks"
-    bl_options = {"REGISTER", "UNDO"}
+    # no "UNDO": the operator pushes its own steps (push_undo), so each drag is one step of its own
+    bl_options = {"REGISTER"}
 
     @classmethod
     def poll(cls, context):
@@ -416,8 +438,10 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
     # The state is kept in plain attributes so tests can drive modal() with fake events.
     def start(self, context):
         settings = _settings(context)
-        self._history = []   # (site, placed, x, y) before each change
-        self._drag = None
+        self._history = []   # (site, placed, x, y[, estimate before a drag]) before each change
+        self._drag = None    # the landmark being dragged
+        self._live = None    # drag.LiveDrag: the rig following it
+        self._dirty = False  # changes since the last undo push
         order = list(props.GUIDED_ORDER)
         placed = {lm.site for lm in settings.landmarks if lm.placed}
         nxt = next((i for i, s in enumerate(order) if s not in placed), len(order))
@@ -438,10 +462,12 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
         i = _settings(context).active_site
         return props.GUIDED_ORDER[i] if 0 <= i < len(props.GUIDED_ORDER) else None
 
-    def _update_header(self, context):
+    def _update_header(self, context, text=None):
         site = self._current(context)
         _ACTIVE_PLACEMENT["site"] = site
-        if site is None:
+        if text is not None:
+            text = f"Anthropose: {text}"
+        elif site is None:
             text = f"Anthropose: all sites done ({HELP})"
         else:
             text = f"Anthropose: place {site} - {skeleton.SITE_DESCRIPTIONS[site]}   ({HELP})"
@@ -482,7 +508,78 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
                     best, bd = lm, d
         return best
 
+    # --- dragging -----------------------------------------------------------------
+    def _begin_drag(self, context, lm):
+        if self._dirty:  # the clicks so far: their own undo step, so undoing the drag keeps them
+            push_undo("Place Landmarks")
+            self._dirty = False
+        self._history.append((lm.site, True, lm.x, lm.y))
+        self._drag, self._drag_entry = lm, len(self._history) - 1
+        self._live = drag.LiveDrag.begin(context, _settings(context), lm.site, _max_hypotheses(context))
+        ui = props.ui_state(context)
+        if ui is not None:
+            ui.drag_site = lm.site
+            ui.drag_status = self._live.status() if self._live is not None else ""
+
+    def _follow(self, context):
+        live = self._live
+        if live is None or not live.follow(context, _settings(context)) and live.refused is None:
+            return
+        self._update_header(context, live.status())
+        ui = props.ui_state(context)
+        if ui is not None:
+            ui.drag_status = live.status()
+
+    def _end_drag(self, context):
+        settings = _settings(context)
+        lm, live = self._drag, self._live
+        self._drag = self._live = None
+        k = self._drag_entry
+        site, _, x0, y0 = self._history[k][:4]
+        moved = (lm.x, lm.y) != (x0, y0)
+        ui = props.ui_state(context)
+        if live is not None and moved:
+            est = live.finish(context, settings)
+            if est is not None:
+                # the rig's pose, the bones sized to it too; Backspace brings the estimate before the drag back
+                if _finish_estimate(self, context, est, f"{site} moved, the rig followed") == {"FINISHED"}:
+                    self._history[k] = (site, True, x0, y0, live.previous)
+            if live.refused:
+                self.report({"WARNING"}, f"{live.refused[0].upper()}{live.refused[1:]}; Estimate searches again "
+                                         f"from the new landmarks")
+            if ui is not None:
+                ui.last_drag = live.summary()
+        if ui is not None:
+            ui.drag_site = ui.drag_status = ""
+        if moved:
+            push_undo(f"Move Landmark {site}")
+            self._dirty = False
+        self._update_header(context)
+
+    def _restore_estimate(self, context, previous):
+        """Backspace over a drag the rig followed: the estimate (and pose) from before it."""
+        settings = _settings(context)
+        settings.running = True  # no reapply from the index update
+        try:
+            settings.estimate_json, index = previous
+            est = state.load_estimate(settings)
+            if est is not None:
+                state.store_estimate(settings, est)
+            settings.hypothesis_index = index
+        finally:
+            settings.running = False
+        try:
+            if state.current_hypothesis(settings) is not None and state.rig_usable(context, settings.rig):
+                state.apply_hypothesis(context, settings)
+        except (UserError, ValueError, KeyError) as e:
+            self.report({"WARNING"}, f"The landmark is back but the rig could not be posed as before: {e}")
+
     def _finish(self, context, cancelled=False):
+        if self._drag is not None:
+            self._end_drag(context)
+        if self._dirty:
+            push_undo("Place Landmarks")
+            self._dirty = False
         _ACTIVE_PLACEMENT["site"] = None
         if getattr(context, "area", None) is not None:
             context.area.header_text_set(None)
@@ -504,13 +601,15 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
                 xy = self._photo_xy(context, event)
                 if xy is not None:
                     self._drag.x, self._drag.y = xy
+                    self._follow(context)
                     if getattr(context, "area", None) is not None:
                         context.area.tag_redraw()
                 return {"RUNNING_MODAL"}
             return {"PASS_THROUGH"}
         if et == "LEFTMOUSE":
             if ev == "RELEASE":
-                self._drag = None
+                if self._drag is not None:
+                    self._end_drag(context)
                 return {"RUNNING_MODAL"}
             if ev != "PRESS":
                 return {"RUNNING_MODAL"}
@@ -520,8 +619,7 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
                 return {"RUNNING_MODAL"}
             hit = self._pick(context, event)
             if hit is not None:
-                self._history.append((hit.site, True, hit.x, hit.y))
-                self._drag = hit
+                self._begin_drag(context, hit)
                 return {"RUNNING_MODAL"}
             site = self._current(context)
             if site is None:
@@ -530,6 +628,7 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
             self._history.append((site, lm.placed, lm.x, lm.y))
             lm.x, lm.y = xy
             lm.placed = True
+            self._dirty = True
             self._advance(context)
             self._update_header(context)
             return {"RUNNING_MODAL"}
@@ -538,12 +637,16 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
         if et == "S":  # skip a hidden site
             if self._current(context) is not None:
                 self._history.append(("<skip>", settings.active_site, 0.0, 0.0))
+                self._dirty = True
                 self._advance(context)
                 self._update_header(context)
             return {"RUNNING_MODAL"}
         if et == "BACK_SPACE" or (et == "Z" and event.ctrl):
+            if self._drag is not None:  # mid-drag: end it first, so the rig and the history agree
+                self._end_drag(context)
             if self._history:
-                site, placed, x, y = self._history.pop()
+                site, placed, x, y, *before = self._history.pop()
+                self._dirty = True
                 if site == "<skip>":
                     settings.active_site = placed
                 elif site == "<parallel>":
@@ -554,6 +657,8 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
                     lm.placed, lm.x, lm.y = placed, x, y
                     if not placed:
                         settings.active_site = props.GUIDED_ORDER.index(site)
+                    if before:
+                        self._restore_estimate(context, before[0])
                 self._update_header(context)
             return {"RUNNING_MODAL"}
         if et == "P":
@@ -566,6 +671,7 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
                 sg = props.segment(settings, seg)
                 sg.parallel = not sg.parallel
                 self._history.append(("<parallel>", seg, 0.0, 0.0))
+                self._dirty = True
                 self.report({"INFO"}, f"{seg} {'marked' if sg.parallel else 'no longer marked'} parallel")
                 if getattr(context, "area", None) is not None:
                     context.area.tag_redraw()

@@ -43,6 +43,9 @@ class ANTHROPOSE_PT_main(_Panel, bpy.types.Panel):
         col.operator("anthropose.place_landmarks", icon="MOUSE_LMB")
         n = sum(1 for lm in s.landmarks if lm.placed)
         col.label(text=f"{n} of {len(props.GUIDED_ORDER)} sites placed")
+        ui = props.ui_state(context)
+        if ui is not None and (ui.drag_status or ui.last_drag):
+            col.label(text=ui.drag_status or f"Last drag: {ui.last_drag}", icon="INFO")
         row = col.row(align=True)
         row.operator("anthropose.import_landmarks", text="Import", icon="IMPORT")
         row.operator("anthropose.export_landmarks", text="Export", icon="EXPORT")

@@ -117,7 +117,15 @@ class AnthroposeSettings(bpy.types.PropertyGroup):
     retarget: PointerProperty(type=AnthroposeRetarget)
 
 
-CLASSES = (AnthroposeLandmark, AnthroposeSegment, AnthroposeHypothesis, AnthroposeRetarget, AnthroposeSettings)
+class AnthroposeUIState(bpy.types.PropertyGroup):
+    """Transient UI state (``WindowManager.anthropose_ui``, Rigify style): not in the .blend, not undone."""
+    drag_site: StringProperty(name="Dragged site", description="The landmark being dragged in Place Landmarks")
+    drag_status: StringProperty(name="Drag", description="Whether the rig follows the dragged landmark")
+    last_drag: StringProperty(name="Last drag", description="How the rig followed the last dragged landmark")
+
+
+CLASSES = (AnthroposeLandmark, AnthroposeSegment, AnthroposeHypothesis, AnthroposeRetarget, AnthroposeSettings,
+           AnthroposeUIState)
 
 
 def ensure(settings):
@@ -151,9 +159,17 @@ def register():
     for c in CLASSES:
         bpy.utils.register_class(c)
     bpy.types.Scene.anthropose = PointerProperty(type=AnthroposeSettings)
+    bpy.types.WindowManager.anthropose_ui = PointerProperty(type=AnthroposeUIState)
+
+
+def ui_state(context):
+    """The WindowManager's transient Anthropose UI state, or None (a context without a window manager)."""
+    wm = getattr(context, "window_manager", None)
+    return getattr(wm, "anthropose_ui", None)
 
 
 def unregister():
+    del bpy.types.WindowManager.anthropose_ui
     del bpy.types.Scene.anthropose
     for c in reversed(CLASSES):
         bpy.utils.unregister_class(c)

@@ -162,14 +162,15 @@ def check_ready(settings):
 
 
 # --- estimator ------------------------------------------------------------------
-def run_estimator(observation: dict, max_hypotheses: int = 8) -> dict:
-    """Call the embedded estimator; AnthroposeError -> UserError."""
+def run_estimator(observation: dict, max_hypotheses: int = 8, warm_start: dict | None = None) -> dict:
+    """Call the embedded estimator; AnthroposeError -> UserError.  ``warm_start``: the hypothesis on the
+    rig, to re-solve from it (a dragged landmark, a flip) instead of searching from scratch."""
     try:
         from ..estimator.api import estimate
     except ImportError as e:
         raise UserError(f"the estimator is not available in this build ({e}); reinstall the extension") from None
     try:
-        return estimate(observation, max_hypotheses=max_hypotheses)
+        return estimate(observation, max_hypotheses=max_hypotheses, warm_start=warm_start)
     except AnthroposeError as e:
         raise UserError(str(e)) from None
     except Exception as e:  # an estimator bug: a report for the artist, never a traceback

@@ -1103,6 +1103,16 @@ def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_cha
 
         X2, c2 = levenberg_marquardt(fun, X2, free, max_iter=max_iter)
         X = X2[[int(np.argmin(c2))]]
-    X, cost = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter)
-    X, cost = _within_limits(prob, X, R)
+    # Each clicked pair held to the depth sign it has (a drag does not flip a limb; the flip is done above).
+    keep = [e for e in make_edges(prob, float(np.exp(X[0, I_LOGS]))) if e.branch]
+    if flip_chain_edges:  # a limb moved far: Step 4 as the cold solve runs it
+        X, cost = _fit_and_polish(prob, X, R, keep, free_lengths, max_iter)
+    else:
+        # A dragged point moves the fit a little: only the cold solve's final fit (least depth off), so that
+        # re-solving an unchanged observation stays where the cold solve ended instead of drifting.
+        polish = prob.flat_weight > 0
+        X, cost = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter, keep_signs=keep,
+                         free_scale=POLISH_FREE_SCALE and bool(prob.parallel) if polish else True,
+                         least_depth=not polish)
+        X, cost = _within_limits(prob, X, R)
     return describe(prob, X, R, cost)[0]
