@@ -85,6 +85,17 @@ def rig_pose(obj):
     return {pb.name: np.array(pb.matrix_basis) for pb in obj.pose.bones}
 
 
+def rig_sites(addon, obj):
+    """World positions of the rig's sites (a pose; the bones' rest lengths may differ)."""
+    import bpy
+    bpy.context.view_layer.update()
+    return {k: np.array(v) for k, v in sub(addon, "blender.rig").rig_site_positions(obj).items()}
+
+
+def same_sites(a, b, tol=1e-5):
+    return max(float(np.linalg.norm(a[k] - b[k])) for k in a) < tol
+
+
 def test_drag_rig_follows_landmark(estimated, addon, monkeypatch, capsys):
     import bpy
     ops_mod = sub(addon, "blender.operators")
@@ -155,3 +166,91 @@ def test_drag_rig_follows_landmark(estimated, addon, monkeypatch, capsys):
     assert np.allclose([lm.x, lm.y], start, atol=1e-4)
     pose = rig_pose(s.rig)
     assert all(np.allclose(pose0[b], pose[b], atol=1e-6) for b in pose0)
+
+
+def test_drag_out_of_reach_keeps_last_good_pose(estimated, addon, monkeypatch):
+    """A drag the rig cannot follow: the last good pose stays, a message says why, nothing is lost;
+    Backspace brings the landmark, the estimate and the pose from before the drag back."""
+    import bpy
+    api = sub(addon, "blender.state")
+    s = estimated
+    lm = sub(addon, "blender.props").landmark(s, DRAGGED)
+    start = np.array([lm.x, lm.y])
+    est0 = s.estimate_json
+    pose0 = rig_sites(addon, s.rig)
+    d, ctx = placement(addon)
+    d.modal(ctx, event("LEFTMOUSE", "PRESS", start))
+    d.modal(ctx, event("MOUSEMOVE", "NOTHING", start + (3.0, 2.0)))
+    assert d._live.refused is None
+    good, good_hyp = rig_sites(addon, s.rig), d._live.hyp
+    far = start + (250.0, -150.0)   # far beyond the arm's reach
+    d.modal(ctx, event("MOUSEMOVE", "NOTHING", far))
+    assert d._live.refused and "cannot follow" in d._live.refused
+    assert "cannot follow" in d.header                      # the status bar says so
+    assert same_sites(good, rig_sites(addon, s.rig)), "the last good pose stays"
+    # the estimator failing outright: the same, never a traceback
+    monkeypatch.setattr(api, "run_estimator", lambda *a, **k: (_ for _ in ()).throw(api.UserError("boom")))
+    d.modal(ctx, event("MOUSEMOVE", "NOTHING", far + 5.0))
+    assert "boom" in d._live.refused
+    monkeypatch.undo()
+    d.modal(ctx, event("LEFTMOUSE", "RELEASE", far + 5.0))
+    assert np.allclose([lm.x, lm.y], far + 5.0, atol=0.6), "the landmark goes where the artist put it"
+    assert any(k == {"WARNING"} and "cannot follow" in m for k, m in d.reports), d.reports
+    assert not [r for r in d.reports if r[0] == {"ERROR"}], d.reports
+    assert api.current_hypothesis(s)["sites"] == good_hyp["sites"], "the last good re-solve is kept"
+    # applied in full on release (the bones sized to it too; while dragging only posed): the same pose within 1 cm
+    assert same_sites(good, rig_sites(addon, s.rig), tol=0.01)
+    assert bpy.context.window_manager.anthropose_ui.last_drag.startswith(DRAGGED)
+    d.modal(ctx, FakeEvent("BACK_SPACE"))
+    assert np.allclose([lm.x, lm.y], start, atol=1e-4) and s.estimate_json == est0
+    assert same_sites(pose0, rig_sites(addon, s.rig))
+    assert d.modal(ctx, FakeEvent("RET")) == {"FINISHED"}
+
+
+def test_drag_without_estimate_moves_landmark_only(empty_scene, addon, tmp_path):
+    import bpy
+    write_png(tmp_path / "p.png")
+    bpy.ops.anthropose.load_photo(filepath=str(tmp_path / "p.png"))
+    _, obs = synthetic_observation()
+    (tmp_path / "o.json").write_text(json.dumps(obs))
+    bpy.ops.anthropose.import_landmarks(filepath=str(tmp_path / "o.json"))
+    s = bpy.context.scene.anthropose
+    lm = sub(addon, "blender.props").landmark(s, DRAGGED)
+    start = np.array([lm.x, lm.y])
+    d, ctx = placement(addon)
+    d.modal(ctx, event("LEFTMOUSE", "PRESS", start))
+    assert d._live is None
+    d.modal(ctx, event("MOUSEMOVE", "NOTHING", start + 6.0))
+    d.modal(ctx, event("LEFTMOUSE", "RELEASE", start + 6.0))
+    assert np.allclose([lm.x, lm.y], start + 6.0, atol=0.6) and s.rig is None and not d.reports
+
+
+def test_flip_keeps_previous_flip_and_matches_api(estimated, addon):
+    import bpy
+    api = sub(addon, "blender.state")
+    estimate = __import__(f"{addon.__name__}.estimator.api", fromlist=["estimate"]).estimate
+    seg = sub(addon, "blender.props").segment
+    s = estimated
+    h0 = api.current_hypothesis(s)
+    want = {g: "away" if h0["depth"][g] == "toward" else "toward" for g in ("LLA", "RLA")}
+    assert all(h0["depth"][g] for g in want), "both forearms out of the image plane"
+    assert bpy.ops.anthropose.flip_segment(segment="LLA") == {"FINISHED"}
+    h1 = api.current_hypothesis(s)
+    assert h1["depth"]["LLA"] == want["LLA"] and seg(s, "LLA").depth == want["LLA"]
+    assert len(json.loads(s.estimate_json)["hypotheses"]) == 1, "re-solved warm from the shown pose"
+    # the API, called directly with the same input, gives the same pose
+    obs1 = api.observation_from_settings(s)
+    direct1 = estimate(obs1, warm_start=h0, max_hypotheses=8)["hypotheses"][0]
+    assert np.allclose(np.array(list(h1["sites"].values())), np.array(list(direct1["sites"].values())), atol=1e-9)
+    assert bpy.ops.anthropose.flip_segment(segment="RLA") == {"FINISHED"}
+    h2 = api.current_hypothesis(s)
+    assert {g: h2["depth"][g] for g in want} == want, "the second flip kept the first"
+    assert {g: seg(s, g).depth for g in want} == want
+    direct2 = estimate(api.observation_from_settings(s), warm_start=h1, max_hypotheses=8)["hypotheses"][0]
+    assert np.allclose(np.array(list(h2["sites"].values())), np.array(list(direct2["sites"].values())), atol=1e-9)
+    # and the rig shows it: the forearms' far ends on the forced sides of their elbows (Blender -Y: toward)
+    bpy.context.view_layer.update()
+    pos = sub(addon, "blender.rig").rig_site_positions(s.rig)
+    for g, (e, w) in {"LLA": ("le", "lw"), "RLA": ("re", "rw")}.items():
+        toward = pos[w][1] < pos[e][1]
+        assert toward == (want[g] == "toward"), g
