@@ -29,7 +29,8 @@ def _settings(context):
 
 
 def _prefs(context):
-    addon = context.preferences.addons.get(__package__.rpartition(".")[0])
+    prefs = getattr(context, "preferences", None)  # None: a context a script or test made
+    addon = prefs.addons.get(__package__.rpartition(".")[0]) if prefs is not None else None
     return addon.preferences if addon is not None else None
 
 
@@ -233,6 +234,14 @@ def _finish_estimate(op, context, est, success_msg):
     return {"FINISHED"}
 
 
+def _same_pose(a, b, tol=0.01):
+    """Two hypotheses with every site within ``tol`` (stature units) of each other (the solver's duplicates)."""
+    try:
+        return max(abs(x - y) for s in a["sites"] for x, y in zip(a["sites"][s], b["sites"][s])) < tol
+    except (KeyError, TypeError, ValueError):
+        return False
+
+
 class _EstimateBase:
     _thread = None
     _timer = None
@@ -260,7 +269,11 @@ class _EstimateBase:
         except UserError as e:
             self.report({"ERROR"}, f"{self.bl_label} failed: {e}")
             return {"CANCELLED"}
-        return _finish_estimate(self, context, est, self.success_message())
+        return _finish_estimate(self, context, self.combine(context, est), self.success_message())
+
+    def combine(self, context, est):
+        """The estimate to store (after a flip: with the earlier alternatives that still hold)."""
+        return est
 
     def invoke(self, context, event):
         if context.window is None:
@@ -307,7 +320,7 @@ class _EstimateBase:
         if "error" in self._result:
             self.report({"ERROR"}, f"{self.bl_label} failed: {self._result['error']}")
             return {"CANCELLED"}
-        return _finish_estimate(self, context, self._result["estimate"], self.success_message())
+        return _finish_estimate(self, context, self.combine(context, self._result["estimate"]), self.success_message())
 
 
 class ANTHROPOSE_OT_estimate(_EstimateBase, bpy.types.Operator):
@@ -341,10 +354,27 @@ class ANTHROPOSE_OT_flip_segment(_EstimateBase, bpy.types.Operator):
         obs = state.observation_from_settings(settings)
         obs.setdefault("depth", {})[self.segment] = self._new_depth
         self._warm = hyp
+        self._forced = {g: ("toward" if v > 0 else "away") if isinstance(v, (int, float)) else v
+                        for g, v in obs["depth"].items()}
+        self._earlier = list((state.load_estimate(settings) or {}).get("hypotheses", []))
         return obs
 
     def warm_start(self):
         return getattr(self, "_warm", None)
+
+    def combine(self, context, est):
+        """The warm re-solve returns the one flipped pose; the clicks are unchanged, so the earlier hypotheses
+        that already lie as every forced segment is forced stay in the list after it (best first)."""
+        forced, hyps = getattr(self, "_forced", {}), list(est["hypotheses"])
+        n = _max_hypotheses(context)
+        for h in getattr(self, "_earlier", []):
+            if len(hyps) >= n:
+                break
+            if all(h.get("depth", {}).get(g) == d for g, d in forced.items()) and not any(
+                    _same_pose(h, k) for k in hyps):
+                hyps.append(h)
+        est = dict(est, hypotheses=[dict(h, rank=i) for i, h in enumerate(hyps)])
+        return est
 
     def success_message(self):
         return f"{self.segment} flipped {self._new_depth} the camera"

@@ -149,7 +149,9 @@ def test_workflow_save_reload(empty_scene, addon, tmp_path):
     out = tmp_path / "result.json"
     assert bpy.ops.anthropose.export_result(filepath=str(out)) == {"FINISHED"}
     assert json.loads(out.read_text())["format"] == "anthropose.estimate/1"
-    bpy.ops.anthropose.select_hypothesis(index=1)
+    # the flip re-solved warm from the shown pose; Estimate searches all alternatives again, the flip forced
+    assert bpy.ops.anthropose.estimate() == {"FINISHED"} and len(s.hypotheses) >= 2
+    assert bpy.ops.anthropose.select_hypothesis(index=1) == {"FINISHED"}
     snapshot = ({lm.site: (lm.placed, round(lm.x, 3), round(lm.y, 3)) for lm in s.landmarks},
                 sorted(sg.segment for sg in s.segments if sg.parallel),
                 {sg.segment: sg.depth for sg in s.segments if sg.depth}, s.hypothesis_index, s.estimate_json)

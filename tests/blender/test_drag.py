@@ -47,7 +47,17 @@ def camera_context():
 
 
 @pytest.fixture
-def estimated(empty_scene, addon, tmp_path):
+def ext(addon, extension_zip):
+    """The add-on's module, installed again if an earlier test (test_addon's uninstall test) left it removed."""
+    import bpy
+    from conftest import PKG, install
+    mod = addon if PKG in bpy.context.preferences.addons else install(extension_zip)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return mod
+
+
+@pytest.fixture
+def estimated(ext, tmp_path):
     """A photo, the synthetic person's 22 landmarks, an estimate on the rig."""
     import bpy
     write_png(tmp_path / "p.png")
@@ -96,7 +106,8 @@ def same_sites(a, b, tol=1e-5):
     return max(float(np.linalg.norm(a[k] - b[k])) for k in a) < tol
 
 
-def test_drag_rig_follows_landmark(estimated, addon, monkeypatch, capsys):
+def test_drag_rig_follows_landmark(estimated, ext, monkeypatch, capsys):
+    addon = ext
     import bpy
     ops_mod = sub(addon, "blender.operators")
     api = sub(addon, "blender.state")
@@ -168,9 +179,10 @@ def test_drag_rig_follows_landmark(estimated, addon, monkeypatch, capsys):
     assert all(np.allclose(pose0[b], pose[b], atol=1e-6) for b in pose0)
 
 
-def test_drag_out_of_reach_keeps_last_good_pose(estimated, addon, monkeypatch):
+def test_drag_out_of_reach_keeps_last_good_pose(estimated, ext, monkeypatch):
     """A drag the rig cannot follow: the last good pose stays, a message says why, nothing is lost;
     Backspace brings the landmark, the estimate and the pose from before the drag back."""
+    addon = ext
     import bpy
     api = sub(addon, "blender.state")
     s = estimated
@@ -207,7 +219,8 @@ def test_drag_out_of_reach_keeps_last_good_pose(estimated, addon, monkeypatch):
     assert d.modal(ctx, FakeEvent("RET")) == {"FINISHED"}
 
 
-def test_drag_without_estimate_moves_landmark_only(empty_scene, addon, tmp_path):
+def test_drag_without_estimate_moves_landmark_only(ext, tmp_path):
+    addon = ext
     import bpy
     write_png(tmp_path / "p.png")
     bpy.ops.anthropose.load_photo(filepath=str(tmp_path / "p.png"))
@@ -225,7 +238,8 @@ def test_drag_without_estimate_moves_landmark_only(empty_scene, addon, tmp_path)
     assert np.allclose([lm.x, lm.y], start + 6.0, atol=0.6) and s.rig is None and not d.reports
 
 
-def test_flip_keeps_previous_flip_and_matches_api(estimated, addon):
+def test_flip_keeps_previous_flip_and_matches_api(estimated, ext):
+    addon = ext
     import bpy
     api = sub(addon, "blender.state")
     estimate = __import__(f"{addon.__name__}.estimator.api", fromlist=["estimate"]).estimate
@@ -237,7 +251,10 @@ def test_flip_keeps_previous_flip_and_matches_api(estimated, addon):
     assert bpy.ops.anthropose.flip_segment(segment="LLA") == {"FINISHED"}
     h1 = api.current_hypothesis(s)
     assert h1["depth"]["LLA"] == want["LLA"] and seg(s, "LLA").depth == want["LLA"]
-    assert len(json.loads(s.estimate_json)["hypotheses"]) == 1, "re-solved warm from the shown pose"
+    # the flipped pose first, then the earlier alternatives that lie as forced (the clicks did not change)
+    hyps = json.loads(s.estimate_json)["hypotheses"]
+    assert [h["rank"] for h in hyps] == list(range(len(hyps))) and len(hyps) == len(s.hypotheses)
+    assert all(h["depth"]["LLA"] == want["LLA"] for h in hyps)
     # the API, called directly with the same input, gives the same pose
     obs1 = api.observation_from_settings(s)
     direct1 = estimate(obs1, warm_start=h0, max_hypotheses=8)["hypotheses"][0]
@@ -246,6 +263,7 @@ def test_flip_keeps_previous_flip_and_matches_api(estimated, addon):
     h2 = api.current_hypothesis(s)
     assert {g: h2["depth"][g] for g in want} == want, "the second flip kept the first"
     assert {g: seg(s, g).depth for g in want} == want
+    assert all(h["depth"][g] == want[g] for h in json.loads(s.estimate_json)["hypotheses"] for g in want)
     direct2 = estimate(api.observation_from_settings(s), warm_start=h1, max_hypotheses=8)["hypotheses"][0]
     assert np.allclose(np.array(list(h2["sites"].values())), np.array(list(direct2["sites"].values())), atol=1e-9)
     # and the rig shows it: the forearms' far ends on the forced sides of their elbows (Blender -Y: toward)
