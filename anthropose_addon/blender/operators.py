@@ -320,7 +320,8 @@ class _EstimateBase:
         if "error" in self._result:
             self.report({"ERROR"}, f"{self.bl_label} failed: {self._result['error']}")
             return {"CANCELLED"}
-        return _finish_estimate(self, context, self.combine(context, self._result["estimate"]), self.success_message())
+        est = self.combine(context, self._result["estimate"])
+        return _finish_estimate(self, context, est, self.success_message())
 
 
 class ANTHROPOSE_OT_estimate(_EstimateBase, bpy.types.Operator):
@@ -553,8 +554,10 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
 
     def _follow(self, context):
         live = self._live
-        if live is None or not live.follow(context, _settings(context)) and live.refused is None:
+        if live is None:
             return
+        if not live.follow(context, _settings(context)) and live.refused is None:
+            return  # a move too small to re-solve
         self._update_header(context, live.status())
         ui = props.ui_state(context)
         if ui is not None:
@@ -572,7 +575,8 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
             est = live.finish(context, settings)
             if est is not None:
                 # the rig's pose, the bones sized to it too; Backspace brings the estimate before the drag back
-                if _finish_estimate(self, context, est, f"{site} moved, the rig followed") == {"FINISHED"}:
+                what = "the rig kept its last good pose" if live.refused else "the rig followed"
+                if _finish_estimate(self, context, est, f"{site} moved, {what}") == {"FINISHED"}:
                     self._history[k] = (site, True, x0, y0, live.previous)
             if live.refused:
                 self.report({"WARNING"}, f"{live.refused[0].upper()}{live.refused[1:]}; Estimate searches again "
