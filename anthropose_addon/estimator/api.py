@@ -178,10 +178,10 @@ def _hypothesis_dict(h: so.Hypothesis, rank: int, stats) -> dict:
     return out
 
 
-def _flip_edges(prob: so.Problem, x, R, seg_id):
-    """Depth targets that keep every segment of a chain as it is but the flipped one (Step 4's
+def _flip_edges(prob: so.Problem, x, R, seg_ids):
+    """Depth targets that re-fit the limb of every forced segment the start pose does not honour (Step 4's
     :func:`.step4_minimise.flip_edges`)."""
-    return s4.flip_edges(prob, x, R, seg_id)
+    return s4.flip_edges(prob, x, R, seg_ids)
 
 
 def _solve(prob, obs, o, s0):
@@ -198,10 +198,7 @@ def _solve(prob, obs, o, s0):
         # prior are absolute, so nothing else changes).
         prob = dataclasses.replace(prob, lengths0=L)
         x, R = s4.warm_vector(prob, warm)
-        flip = None
-        for seg in obs.depth:
-            flip = _flip_edges(prob, x, R, seg)
-        h = so.warm_solve(prob, x, R, flip_chain_edges=flip)
+        h = so.warm_solve(prob, x, R, flip_chain_edges=_flip_edges(prob, x, R, tuple(obs.depth)))
         if all(h.depth_sign(seg) == sign for seg, sign in obs.depth.items()):
             return [h]
         # The mirrored limb was out of reach from the previous pose: search again from scratch with the

@@ -233,21 +233,22 @@ def _within_limits(prob: Problem, X, R_ref):
 
 
 def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_chain_edges=None):
-    """Re-solve from a previous hypothesis (a dragged landmark, a flipped segment).
+    """Re-solve from a previous hypothesis (a dragged landmark, flipped segments).
 
     Parameters
     ----------
     x : ndarray, shape (size,)
     R_ref : ndarray, shape (3, 3)
-    flip_chain_edges : (list of Edge, ndarray (k,), int), optional
-        The flipped segment's chain: its depth edges, their signed targets and the chain (:func:`flip_edges`).
+    flip_chain_edges : (list of Edge, ndarray (k,), int) or a list of them, optional
+        Chains to re-fit to new depth targets first (:func:`flip_edges`), the others held where they are.
     """
     X = np.asarray(x, dtype=float)[None, :]
     R = np.asarray(R_ref, dtype=float)[None]
-    if flip_chain_edges is not None:
+    if isinstance(flip_chain_edges, tuple):
+        flip_chain_edges = [flip_chain_edges]
+    for edges, targets, chain in flip_chain_edges or ():
         # Re-fit the flipped segment's limb to its new depth targets, from where it is and from the
         # neutral start (the mirrored pose is often far from the current one), and keep the better.
-        edges, targets, chain = flip_chain_edges
         free = np.zeros(LAYOUT.size, dtype=bool)
         free[LAYOUT.theta] = CHAIN_DOFS[chain]
         X2 = np.repeat(X, 2, axis=0)
@@ -255,33 +256,54 @@ def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_cha
         obj = Objective(prob, np.repeat(R, 2, axis=0), edges, np.repeat(targets[None, :], 2, axis=0))
         res = obj.minimise(X2, free, max_iter=max_iter)
         X = res.x[[int(np.argmin(res.cost))]]
-    X = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter).x
-    X, cost = _within_limits(prob, X, R)
+    # Each clicked pair held to the depth sign it has (a drag does not flip a limb; the flip is done above).
+    keep = [e for e in make_edges(prob, float(LAYOUT.scale(X)[0])) if e.branch]
+    if flip_chain_edges:  # a limb moved far: Step 4 as the cold solve runs it
+        X, cost = _fit_and_polish(prob, X, R, keep, free_lengths, max_iter)
+    else:
+        # A dragged point moves the fit a little: only the cold solve's final fit (least depth off), so that
+        # re-solving an unchanged observation stays where the cold solve ended instead of drifting.
+        polish = prob.flat_weight > 0
+        X = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter, keep_signs=keep,
+                   free_scale=POLISH_FREE_SCALE and bool(prob.parallel) if polish else True,
+                   least_depth=not polish).x
+        X, cost = _within_limits(prob, X, R)
     return describe(prob, X, R, cost)[0]
 
 
-def flip_edges(prob: Problem, x, R, seg_id):
-    """Depth targets that keep every segment of a chain as it is but the flipped one.
+def flip_edges(prob: Problem, x, R, seg_ids):
+    """Depth targets that re-fit the limb of every forced segment the start pose does not honour.
+
+    ``seg_ids``: the forced segments (one id or several; one not in ``prob.forced`` is flipped from how it
+    lies).  On each chain holding one of them that lies the wrong way (or within 1 degree of the image),
+    every clicked pair keeps its present depth sign but the forced segments, which get their forced sign
+    (one already honoured too, so an earlier flip on the same limb stays).
 
     Returns
     -------
-    (list of Edge, ndarray (k,), int) or None
-        The chain's edges, their signed targets and the chain; None when ``seg_id`` has no depth edge.
+    list of (list of Edge, ndarray (k,), int) or None
+        One ``(edges, targets, chain)`` per chain to re-fit; None when the start pose honours them all.
     """
+    seg_ids = (seg_ids,) if isinstance(seg_ids, str) else tuple(seg_ids)
     edges = make_edges(prob, math.exp(x[LAYOUT.log_scale]))
-    P = pose(prob, x[None], R[None])[1]
-    chain = None
+    P = pose(prob, x[None], R[None])[1][0]
     targets = np.zeros(len(edges))
+    wrong = set()
     for k, e in enumerate(edges):
-        cur = P[0, e.j, 2] - P[0, e.i, 2]
+        cur = P[e.j, 2] - P[e.i, 2]
         targets[k] = math.copysign(e.dz, cur)
-        if e.body == seg_id:
-            chain = e.chain
-            targets[k] = prob.forced.get(seg_id, -np.sign(cur) or 1.0) * e.dz
-    if chain is None:
-        return None
-    keep = [k for k, e in enumerate(edges) if e.chain == chain]
-    return [edges[k] for k in keep], targets[keep], chain
+        # a forced segment's own pair (make_edges marks it), or any pair of a listed body not forced
+        want = e.forced or (-np.sign(cur) or 1.0 if e.body in seg_ids and e.body not in prob.forced else 0)
+        if not want:
+            continue
+        targets[k] = want * e.dz
+        if e.body in seg_ids and cur * want <= math.sin(math.radians(1.0)) * np.linalg.norm(P[e.j] - P[e.i]):
+            wrong.add(e.chain)
+    out = []
+    for chain in sorted(wrong):
+        keep = [k for k, e in enumerate(edges) if e.chain == chain]
+        out.append(([edges[k] for k in keep], targets[keep], chain))
+    return out or None
 
 
 def warm_vector(prob: Problem, hyp: dict):
