@@ -57,7 +57,7 @@ class _SingleThreadBLAS:
         return False
 
 _DEFAULTS = dict(method="paper", max_hypotheses=8, length_sigmas=2.0, ratio_sigmas=2.0,
-                 max_candidates=8, max_iter=20, warm_start=None, limit_margin_deg=0.0,
+                 max_candidates=8, max_iter=40, warm_start=None, limit_margin_deg=0.0,
                  proportion_prior=1.0)
 
 # Step 2's helpers under the names the rest of this module (and the solver's callers) use.

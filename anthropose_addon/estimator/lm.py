@@ -93,7 +93,9 @@ def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-3, step_limited=None, 
     max_iter : int
     tol : float
         A lane stops when an accepted step gains less than ``tol`` of its cost (plus 1e-3: costs are
-        squared pixels, and a thousandth of a pixel squared changes nothing visible).
+        squared pixels, and a thousandth of a pixel squared changes nothing visible).  1e-3 rather than
+        1e-4: residual evaluations per cold solve 352 -> 303, the synthetic fits unchanged
+        (tests/test_estimator.py) and the real-motion bench within noise.
     step_limited : ndarray of bool, shape (p,), optional
         Parameters (rotations) whose change per step is at most ``max_step``.
     max_step : float

@@ -33,11 +33,13 @@ from .problem import Problem, pose
 __all__ = ["Edge", "Candidates", "make_edges", "initial_scale", "initial_translation", "start_vector",
            "torso_hypotheses", "initial_poses", "limb_options", "CHAIN_DOFS", "N_CHAINS", "STEP3_ITER"]
 
-#: LM iterations of each Step-3 fit (torsos, limb lanes).  The lanes only need to reach the basin of their
-#: sign choice: bench (render_configs/bench.toml, 400 trials, 100 per group) with 15 here, 20 in Step 4 and 8
-#: in the polish instead of 30/40/15: top-1 paired median change -0.02..+0.02 points in all four groups
-#: (bootstrap CIs include 0), residual evaluations per cold solve 352 -> 188.
-STEP3_ITER = 15
+#: LM iterations of each Step-3 fit (torsos, limb lanes).  Fewer were tried for speed: 15 here, 8 in the
+#: polish and 20 in Step 4 kept the real-motion bench within noise (400 trials: top-1 paired median change
+#: -0.02..+0.02 points in all four groups) but exact synthetic clicks of uniform poses then fitted to 3.0 px
+#: median instead of 0.6 and their best-of-K rose from 4.2 to 6.9 % of stature
+#: (tests/test_estimator.py::test_exact_projections...), so the budgets stay and only the LM's gain
+#: tolerance is looser (lm.py).
+STEP3_ITER = 30
 
 _SITE = {s: i for i, s in enumerate(sk.SITES)}
 _DOF = {d: i for i, d in enumerate(sk.DOF_IDS)}

@@ -44,9 +44,8 @@ REBRANCH_CANDIDATES = 8
 #: it raised the true sign pattern among the K from 25/20 to 32/24 %, but its 8 candidates then went to hand and
 #: head signs and lost a limb's better branch on a MediaPipe observation (top-1 16 px RMS instead of 7.3 px).
 REBRANCH_MINOR = False
-#: Iterations of the final fit to the clicks, least depth off, each hypothesis held to its depth signs (0: none);
-#: 8 rather than 15 for speed, within noise on the bench (see step3_initial_poses.STEP3_ITER).
-POLISH_ITER = 8
+#: Iterations of the final fit to the clicks, least depth off, each hypothesis held to its depth signs (0: none).
+POLISH_ITER = 15
 #: With segments marked parallel, the final fit frees the scale as well as the lengths (the marks measure it):
 #: bench, LSP clicks with marks, 100 cases: the ratio of two marked segments 4.9 -> 3.9 % off, top-1 3D
 #: 3.2 -> 3.4 %.  Without marks it holds least depth's scale (freeing it there: top-1 3.7 -> 4.1 %).
