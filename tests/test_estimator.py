@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from anthropose_addon.estimator import (AnthroposeError, ObservationError, anthropometry as an, estimate,
                                         kinematics as kin, skeleton as sk, step3_initial_poses as s3,
-                                        step4_minimise as s4)
+                                        solver as so, step4_minimise as s4)
 from anthropose_addon.estimator.layout import LAYOUT
 from anthropose_addon.estimator.objective import Objective
 from anthropose_addon.estimator.problem import Problem

@@ -77,7 +77,7 @@ def _damped_step(H, g, lam, step_limited, max_step):
     return step
 
 
-def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-3, step_limited=None, max_step=0.5) -> LMResult:
+def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-4, step_limited=None, max_step=0.5) -> LMResult:
     """Levenberg-Marquardt on a batch of independent least-squares problems ("lanes").
 
     Parameters
@@ -93,9 +93,10 @@ def levenberg_marquardt(fun, X, free, max_iter=40, tol=1e-3, step_limited=None, 
     max_iter : int
     tol : float
         A lane stops when an accepted step gains less than ``tol`` of its cost (plus 1e-3: costs are
-        squared pixels, and a thousandth of a pixel squared changes nothing visible).  1e-3 rather than
-        1e-4: residual evaluations per cold solve 352 -> 303, the synthetic fits unchanged
-        (tests/test_estimator.py) and the real-motion bench within noise.
+        squared pixels, and a thousandth of a pixel squared changes nothing visible).  1e-3 saved a
+        seventh of the residual evaluations but stopped the cold solve short on flat length valleys: a
+        warm re-solve of the unchanged clicks then moved the lengths by 3.8 % (the rig would jump at the
+        first drag; tests/test_estimator.py::test_warm_re_solve_of_an_unchanged_observation_stays).
     step_limited : ndarray of bool, shape (p,), optional
         Parameters (rotations) whose change per step is at most ``max_step``.
     max_step : float

@@ -37,8 +37,7 @@ __all__ = ["Edge", "Candidates", "make_edges", "initial_scale", "initial_transla
 #: polish and 20 in Step 4 kept the real-motion bench within noise (400 trials: top-1 paired median change
 #: -0.02..+0.02 points in all four groups) but exact synthetic clicks of uniform poses then fitted to 3.0 px
 #: median instead of 0.6 and their best-of-K rose from 4.2 to 6.9 % of stature
-#: (tests/test_estimator.py::test_exact_projections...), so the budgets stay and only the LM's gain
-#: tolerance is looser (lm.py).
+#: (tests/test_estimator.py::test_exact_projections...), so the budgets stay.
 STEP3_ITER = 30
 
 _SITE = {s: i for i, s in enumerate(sk.SITES)}
