@@ -538,7 +538,7 @@ class Objective:
     def __call__(self, X, lanes, free):
         return self.residuals(X, lanes) if free is None else self.normal_equations(X, lanes, free)
 
-    def minimise(self, X, free, max_iter=40) -> LMResult:
+    def minimise(self, X, free, max_iter=40, tol=1e-4) -> LMResult:
         """:func:`.lm.levenberg_marquardt` from ``X`` (B, size) over the ``free`` mask (size,); every
         rotation (root and angles) changes by at most 0.5 rad per step."""
-        return levenberg_marquardt(self, X, free, max_iter=max_iter, step_limited=LAYOUT.rotations)
+        return levenberg_marquardt(self, X, free, max_iter=max_iter, tol=tol, step_limited=LAYOUT.rotations)

@@ -50,6 +50,10 @@ POLISH_ITER = 15
 #: bench, LSP clicks with marks, 100 cases: the ratio of two marked segments 4.9 -> 3.9 % off, top-1 3D
 #: 3.2 -> 3.4 %.  Without marks it holds least depth's scale (freeing it there: top-1 3.7 -> 4.1 %).
 POLISH_FREE_SCALE = True
+#: LM gain tolerance of a drag's warm re-solve (fraction of the cost).  A 3 px drag is followed in 2-3
+#: iterations; the LM's usual 1e-4 then crept along the flat length valley for the rest of its 30 (cost
+#: 20.6 -> 20.0 px^2 over 28 iterations on a bench observation) and moved lengths the artist did not touch.
+DRAG_TOL = 1e-2
 #: Least depth on the segments marked parallel (Step 4).
 PARALLEL_WEIGHT = 1.0
 #: Scale of the robust loss on the clicks, as a fraction of the person's height in pixels.
@@ -116,7 +120,7 @@ def _least_depth(prob: Problem, least_depth):
 
 
 def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter=60, keep_signs=None,
-           least_depth=True):
+           least_depth=True, tol=1e-4):
     """Step 4 (§4.3): minimise the reprojection error subject to the constraints.
 
     Parameters
@@ -128,6 +132,8 @@ def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter
         the truth).
     least_depth : bool
         Least depth on every clicked rigid pair (the parallel marks are held regardless).
+    tol : float
+        The LM's gain tolerance (:func:`.lm.levenberg_marquardt`; :data:`DRAG_TOL` for a drag).
 
     Returns
     -------
@@ -146,7 +152,7 @@ def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter
     # pronation, the foot's roll, a straight limb's twist) at natural values instead of zero.
     prior = None if prob.pose_prior_fit <= 0 else (load_pose_prior(), prob.pose_prior_fit)
     obj = Objective(prob, R_ref, pose_prior=prior, signs=signs, flat=_least_depth(prob, least_depth))
-    return obj.minimise(X, free, max_iter=max_iter)
+    return obj.minimise(X, free, max_iter=max_iter, tol=tol)
 
 
 def describe(prob: Problem, X, R_ref, cost, score=None):
@@ -265,7 +271,7 @@ def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_cha
         polish = prob.flat_weight > 0
         X = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter, keep_signs=keep,
                    free_scale=POLISH_FREE_SCALE and bool(prob.parallel) if polish else True,
-                   least_depth=not polish).x
+                   least_depth=not polish, tol=DRAG_TOL).x
         X, cost = _within_limits(prob, X, R)
     return describe(prob, X, R, cost)[0]
 
