@@ -1,7 +1,7 @@
 """Deterministic benchmark inputs, built with the evaluation harness's own samplers (``evaluation.trial.make_trial``).
 
 Nothing here samples on its own: the observations are trials of ``render_configs/default.toml`` (fixed seed), with
-occlusion off for the "all sites" cases so every clickable site is present.
+occlusion (random and self-occlusion) off for the "all sites" cases so every clickable site is present.
 """
 
 from __future__ import annotations
@@ -33,7 +33,9 @@ N_OBS = 3 if QUICK else 5
 def _cfg_ctx(occlusion: float | None):
     cfg = load_config(CONFIG)
     if occlusion is not None:
+        # "every site" means every site: neither random nor self-occlusion (the body hiding what it covers)
         cfg["observation"]["occlusion"] = occlusion
+        cfg["observation"]["self_occlusion"] = occlusion > 0
     return cfg, Context(cfg)
 
 
