@@ -280,6 +280,23 @@ class CadreFamily:
         return self.lengths[0]
 
 
+def _cadre_directions(n):
+    """The 1 + 2n + 2^n directions of §3.4 in the whitened space: the mean, the axial points ``±e_i`` and the
+    corners ``(±1, ..., ±1)/sqrt(n)`` of the hyperellipsoid's circumscribed box, and their kinds."""
+    betas, kinds = [np.zeros(n)], ["mean"]
+    for i in range(n):
+        for sign in (1.0, -1.0):
+            b = np.zeros(n)
+            b[i] = sign
+            betas.append(b)
+            kinds.append("axial")
+    for j in range(2 ** n):
+        bits = np.array([(j >> i) & 1 for i in range(n)])
+        betas.append(np.where(bits == 0, 1.0, -1.0) / math.sqrt(n))
+        kinds.append("corner")
+    return np.array(betas), kinds
+
+
 def cadre_family(pop: Population, n_components: int = N_COMPONENTS,
                  coverage: float = DEFAULT_COVERAGE) -> CadreFamily:
     """Build the cadre family of §3.4 from a population.
@@ -339,23 +356,13 @@ def cadre_family(pop: Population, n_components: int = N_COMPONENTS,
         j = int(np.argmax(np.abs(vec[i])))
         if vec[i, j] < 0:
             vec[i] = -vec[i]
-    from scipy.stats import chi2  # here, not at the top: importing scipy.stats takes ~2 s, Blender's startup should not
-    c = math.sqrt(chi2.ppf(coverage, n))
+    # chi2.ppf(coverage, n) as scipy.special's inverse survival function: importing scipy.stats took 1.8 s of
+    # the first estimate (the CLI's start-up, the add-on's first Estimate); scipy.special 0.26 s.  Imported here,
+    # not at the top, so that Blender's start-up does not pay for it.
+    from scipy.special import chdtri
+    c = math.sqrt(chdtri(n, 1.0 - coverage))
     axes = c * np.sqrt(lam)[:, None] * vec
-
-    betas = [np.zeros(n)]
-    kinds = ["mean"]
-    for i in range(n):
-        for sign in (1.0, -1.0):
-            b = np.zeros(n)
-            b[i] = sign
-            betas.append(b)
-            kinds.append("axial")
-    for j in range(2 ** n):
-        bits = np.array([(j >> i) & 1 for i in range(n)])
-        betas.append(np.where(bits == 0, 1.0, -1.0) / math.sqrt(n))
-        kinds.append("corner")
-    beta = np.array(betas)
+    beta, kinds = _cadre_directions(n)
     lengths = s[None, :] + beta @ axes
     if np.any(lengths <= 0):
         raise PopulationError(f"population {pop.name!r}: a cadre model has a non-positive length; "
