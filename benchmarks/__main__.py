@@ -25,12 +25,14 @@ MARK_BEGIN = "<!-- BEGIN GENERATED (python -m benchmarks) -->"
 MARK_END = "<!-- END GENERATED -->"
 
 #: (case, target, unit, kind) kind "max" = median must be <= target; "min" = value must be >= target
+#: Issue 14's targets (medians on the 2-core machine).
 TARGETS = {
     "cold_all_sites": (0.030, "s", "max"),
-    "warm_flip": (0.005, "s", "max"),
+    "warm_flip": (0.030, "s", "max"),
     "warm_drag_3px": (0.005, "s", "max"),
     "import": (0.5, "s", "max"),
-    "harness_render_off": (300.0, "trials/min", "min"),
+    "harness_render_off": (600.0, "trials/min", "min"),
+    "cli_batch_200": (0.050, "s", "max"),
 }
 
 
@@ -87,6 +89,8 @@ def _targets(cases):
             value = c["import_only_s"]
         elif case == "harness_render_off":
             value = c["info"]["trials_per_min_loop"]
+        elif case == "cli_batch_200":
+            value = c["info"]["per_observation_ms"] / 1000.0
         else:
             value = c["median_s"]
         met = value <= target if kind == "max" else value >= target
@@ -137,7 +141,7 @@ def _table(res):
             note = f"{info['n_sites']} sites"
         lines.append(f"| {LABELS.get(case, case)} | {_fmt_s(c['median_s'])} | {_fmt_s(c['p90_s'])} | "
                      f"{c['rounds']} | {note} |")
-    lines += ["", "| target (issue 6) | goal | measured | met? |", "|---|---:|---:|---|"]
+    lines += ["", "| target (issue 14) | goal | measured | met? |", "|---|---:|---:|---|"]
     for t in res["targets"]:
         goal = (f"<= {_fmt_s(t['target'])}" if t["unit"] == "s" else f">= {t['target']:.0f} {t['unit']}")
         val = _fmt_s(t["value"]) if t["unit"] == "s" else f"{t['value']:.1f} {t['unit']}"
