@@ -26,6 +26,12 @@ class _Panel:
     bl_category = CATEGORY
 
 
+class _ChildPanel(_Panel):
+    """A sub-panel of the main Anthropose panel, closed until the artist opens it."""
+    bl_parent_id = "ANTHROPOSE_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+
 class ANTHROPOSE_PT_main(_Panel, bpy.types.Panel):
     bl_idname = "ANTHROPOSE_PT_main"
     bl_label = "Anthropose"
@@ -64,11 +70,9 @@ class ANTHROPOSE_PT_main(_Panel, bpy.types.Panel):
             col.label(text=f"Armature: {s.rig.name}", icon="OUTLINER_OB_ARMATURE")
 
 
-class ANTHROPOSE_PT_parallel(_Panel, bpy.types.Panel):
+class ANTHROPOSE_PT_parallel(_ChildPanel, bpy.types.Panel):
     bl_idname = "ANTHROPOSE_PT_parallel"
     bl_label = "Parallel to the Image"
-    bl_parent_id = "ANTHROPOSE_PT_main"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         s = context.scene.anthropose
@@ -124,11 +128,9 @@ class ANTHROPOSE_PT_flip(_Panel, bpy.types.Panel):
                 op2.segment = seg.id
 
 
-class ANTHROPOSE_PT_ratios(_Panel, bpy.types.Panel):
+class ANTHROPOSE_PT_ratios(_ChildPanel, bpy.types.Panel):
     bl_idname = "ANTHROPOSE_PT_ratios"
     bl_label = "Proportions"
-    bl_parent_id = "ANTHROPOSE_PT_main"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         s = context.scene.anthropose

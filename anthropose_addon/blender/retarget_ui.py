@@ -16,6 +16,7 @@ from ..estimator import fileio
 from ..estimator.errors import AnthroposeError
 from . import bone_maps, props, state
 from .operators import write_json
+from .panels import _ChildPanel
 from .state import UserError
 
 SHOW_UNMAPPED = 12  # the panel lists this many unmapped bones, then "... and N more"
@@ -214,14 +215,9 @@ class ANTHROPOSE_OT_load_bone_map(bpy.types.Operator, ImportHelper):
         return {"FINISHED"}
 
 
-class ANTHROPOSE_PT_retarget(bpy.types.Panel):
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Anthropose"
+class ANTHROPOSE_PT_retarget(_ChildPanel, bpy.types.Panel):
     bl_idname = "ANTHROPOSE_PT_retarget"
     bl_label = "Pose Your Own Rig"
-    bl_parent_id = "ANTHROPOSE_PT_main"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         s = context.scene.anthropose
