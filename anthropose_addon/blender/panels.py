@@ -26,6 +26,14 @@ class _Panel:
     bl_category = CATEGORY
 
 
+def _shown_hypothesis(layout, s):
+    """The hypothesis on the rig, or None with a hint in ``layout`` that there is no estimate yet."""
+    hyp = state.current_hypothesis(s)
+    if hyp is None:
+        layout.label(text="Estimate first")
+    return hyp
+
+
 class _ChildPanel(_Panel):
     """A sub-panel of the main Anthropose panel, closed until the artist opens it."""
     bl_parent_id = "ANTHROPOSE_PT_main"
@@ -106,10 +114,9 @@ class ANTHROPOSE_PT_flip(_Panel, bpy.types.Panel):
 
     def draw(self, context):
         s = context.scene.anthropose
-        hyp = state.current_hypothesis(s)
         layout = self.layout
+        hyp = _shown_hypothesis(layout, s)
         if hyp is None:
-            layout.label(text="Estimate first")
             return
         depth = hyp.get("depth", {})
         col = layout.column(align=True)
@@ -134,10 +141,9 @@ class ANTHROPOSE_PT_ratios(_ChildPanel, bpy.types.Panel):
 
     def draw(self, context):
         s = context.scene.anthropose
-        hyp = state.current_hypothesis(s)
         layout = self.layout
+        hyp = _shown_hypothesis(layout, s)
         if hyp is None:
-            layout.label(text="Estimate first")
             return
         grid = layout.grid_flow(columns=2, align=True)
         for k, v in hyp.get("ratios", {}).items():
