@@ -11,6 +11,7 @@ import os
 from functools import lru_cache
 
 from anthropose_addon.estimator import skeleton as sk
+from anthropose_addon.estimator.keypoints import LSP_JOINT_SITES
 from evaluation import samplers as S
 from evaluation.config import REPO, load_config
 from evaluation.trial import Context, make_trial
@@ -18,8 +19,8 @@ from evaluation.trial import Context, make_trial
 CONFIG = REPO / "render_configs" / "default.toml"
 QUICK = os.environ.get("BENCH_QUICK", "") not in ("", "0")
 
-#: LSP's 14 joints in our sites: ankles, knees, hips, wrists, elbows, shoulders, neck base (sp), atlas (at).
-LSP_SITES = ("la", "ra", "lk", "rk", "lh", "rh", "lw", "rw", "le", "re", "ls", "rs", "sp", "at")
+#: LSP's 14 joints in our sites (the estimator's one list: "neck" is sp, "head top" the vertex vx).
+LSP_SITES = LSP_JOINT_SITES
 
 #: Order in which sites are added for the growth study: the torso first, then limbs and head, one site (one
 #: rigid-body edge) at a time.
