@@ -19,7 +19,8 @@ from anthropose_addon.estimator import (AnthroposeError, ObservationError, anthr
 from anthropose_addon.estimator.layout import LAYOUT
 from anthropose_addon.estimator.objective import Objective
 from anthropose_addon.estimator.problem import Problem
-from anthropose_addon.estimator.api import _SingleThreadBLAS, _type_values
+from anthropose_addon.estimator.api import _SingleThreadBLAS
+from anthropose_addon.estimator.lengths import type_values as _type_values
 from anthropose_addon.estimator.limits import joint_limits
 
 from conftest import REPO
@@ -272,12 +273,12 @@ def test_flip_edges_refits_only_chains_that_lie_the_wrong_way(flip_case):
     p = parse_observation(dict(obs, depth=depth))
     prob, *_ = api._build_problem(p, o, [])
     x, R = s4.warm_vector(prob, best)
-    flips = api._flip_edges(prob, x, R, tuple(p.depth))
+    flips = s4.flip_edges(prob, x, R, tuple(p.depth))
     assert [chain for *_, chain in flips] == [sk.site_chain("lw")]   # the left arm only
     edges, targets, _ = flips[0]
     k = next(i for i, e in enumerate(edges) if e.body == "LLA")
     assert np.sign(targets[k]) == (1 if depth["LLA"] == "toward" else -1)
-    assert api._flip_edges(prob, x, R, ("RLA",)) is None   # honoured already: a plain warm re-solve
+    assert s4.flip_edges(prob, x, R, ("RLA",)) is None   # honoured already: a plain warm re-solve
 
 
 @pytest.mark.parametrize("method", ["paper", "unconstrained", "taylor"])

@@ -60,10 +60,6 @@ _DEFAULTS = dict(method="paper", max_hypotheses=8, length_sigmas=2.0, ratio_sigm
                  max_candidates=8, max_iter=40, warm_start=None, limit_margin_deg=0.0,
                  proportion_prior=1.0)
 
-# Step 2's helpers under the names the rest of this module (and the solver's callers) use.
-_type_values = ln.type_values
-_ratio_value = ln.ratio_value
-
 
 #: Allowed range of each numeric option: (integer?, lowest, highest).
 _OPTION_RANGES = {"max_hypotheses": (True, 1, 1000), "max_candidates": (True, 1, 1000), "max_iter": (True, 1, 10_000),
@@ -159,7 +155,7 @@ def _hypothesis_dict(h: so.Hypothesis, rank: int, stats) -> dict:
         "rank": rank, "cost": h.cost, "rms_px": h.rms_px,
         "sites": {s: [float(v) for v in P[i]] for i, s in enumerate(sk.SITES)},
         "lengths": {s: float(L[i]) for i, s in enumerate(sk.SEGMENT_NAMES)},
-        "ratios": {n: _ratio_value(L, num, den) for n, num, den in zip(stats.names, stats.numerators, stats.denominators)},
+        "ratios": {n: ln.ratio_value(L, num, den) for n, num, den in zip(stats.names, stats.numerators, stats.denominators)},
         "angles": {}, "frames": {}, "depth": {},
         "camera": {"scale": h.scale * S, "translation": [float(v) for v in h.translation],
                    "rotation": h.root.tolist()},
@@ -178,12 +174,6 @@ def _hypothesis_dict(h: so.Hypothesis, rank: int, stats) -> dict:
     return out
 
 
-def _flip_edges(prob: so.Problem, x, R, seg_ids):
-    """Depth targets that re-fit the limb of every forced segment the start pose does not honour (Step 4's
-    :func:`.step4_minimise.flip_edges`)."""
-    return s4.flip_edges(prob, x, R, seg_ids)
-
-
 def _solve(prob, obs, o, s0):
     warm = o["warm_start"]
     prob_lengths0 = prob.lengths0
@@ -198,7 +188,7 @@ def _solve(prob, obs, o, s0):
         # prior are absolute, so nothing else changes).
         prob = dataclasses.replace(prob, lengths0=L)
         x, R = s4.warm_vector(prob, warm)
-        h = so.warm_solve(prob, x, R, flip_chain_edges=_flip_edges(prob, x, R, tuple(obs.depth)))
+        h = so.warm_solve(prob, x, R, flip_chain_edges=s4.flip_edges(prob, x, R, tuple(obs.depth)))
         if all(h.depth_sign(seg) == sign for seg, sign in obs.depth.items()):
             return [h]
         # The mirrored limb was out of reach from the previous pose: search again from scratch with the

@@ -24,6 +24,7 @@ from . import skeleton as sk
 from .errors import ObservationError
 from .formats import Observation, projected_length
 from .kinematics import KINEMATICS as KIN
+from .layout import FIRST_OF_TYPE
 from .methods import MethodPolicy, policy
 
 __all__ = ["FALLBACK_WARNING", "InitialLengths", "initial_lengths", "LengthsEstimate", "initial_estimate",
@@ -44,7 +45,7 @@ _SEG_INDEX = {s: i for i, s in enumerate(sk.SEGMENT_NAMES)}
 
 def type_values(per_segment):
     """One value per length type (its first segment's), from a (22,) per-segment vector."""
-    return np.array([per_segment[sk.segment_index(segs[0])] for _, segs in sk.LENGTH_TYPES])
+    return np.asarray(per_segment, dtype=float)[FIRST_OF_TYPE]
 
 
 def ratio_value(L, num, den) -> float:
@@ -237,8 +238,7 @@ def proportion_prior(pop: an.Population, n_samples=20000, seed=0):
     cov = np.asarray(pop.cov, float) + np.diag(an.definition_sd(pop) ** 2)
     L = rng.multivariate_normal(np.asarray(pop.mean, float), cov, n_samples)
     L = L[(L > 0).all(axis=1)]
-    first = np.array([sk.segment_index(segs[0]) for _, segs in sk.LENGTH_TYPES])
-    rel = np.log(L[:, first]) - np.log(sk.model_stature(L))[:, None]
+    rel = np.log(L[:, FIRST_OF_TYPE]) - np.log(sk.model_stature(L))[:, None]
     mu = rel.mean(axis=0)
     lam, V = np.linalg.eigh(np.cov(rel, rowvar=False))
     keep = lam > 1e-6 * lam.max()

@@ -82,23 +82,22 @@ class JacobianPlan:
 class Evaluation:
     """The model at a batch of parameter vectors, shared by every block of one objective call.
 
-    With ``free`` (indices into the parameter vector) it also holds the sites' Jacobian over the free
-    pose parameters, for the sites ``sites`` the blocks ask about.
+    With a :class:`JacobianPlan` (the free parameters and the sites the blocks ask about) it also holds
+    the sites' Jacobian over the free pose parameters.
     """
 
-    def __init__(self, prob: Problem, X, R_ref, lanes, free=None, sites=()):
+    def __init__(self, prob: Problem, X, R_ref, lanes, plan=None):
         self.X, self.lanes, self.B = X, lanes, X.shape[0]
         self.s = LAYOUT.scale(X)
         self.u = X[:, LAYOUT.lengths]
-        self.L = prob.lengths0[None, :] * np.exp(self.u[:, KIN.type_of_segment])
+        self.L = prob.lengths(X)
         self.theta = X[:, LAYOUT.theta]
         R0, root_axes = root_rotation(R_ref, X[:, LAYOUT.root])
-        self.jac = free is not None
+        self.jac = plan is not None
         if not self.jac:
             self.P, self.R = KIN.evaluate_batch(self.L, self.theta, R0, jacobian=False)
             return
         self.P, self.R, axes, pivots = KIN.evaluate_batch(self.L, self.theta, R0)
-        plan = sites if isinstance(sites, JacobianPlan) else JacobianPlan(free, sites)
         self.nf, self.col, self.pose_cols, self._pos = plan.nf, plan.col, plan.pose_cols, plan.pos
         self._G = self._site_jacobian(root_axes, axes, pivots, plan)
 
@@ -473,7 +472,7 @@ class Objective:
 
     def _evaluate(self, X, lanes, free):
         lanes = np.arange(X.shape[0]) if lanes is None else lanes
-        ev = Evaluation(self.prob, X, self.R_ref[lanes], lanes, free, self._plan(free) if free is not None else ())
+        ev = Evaluation(self.prob, X, self.R_ref[lanes], lanes, None if free is None else self._plan(free))
         return ev, [blk.rows(ev) for blk in self.blocks]
 
     def residuals(self, X, lanes=None):

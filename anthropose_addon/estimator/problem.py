@@ -13,7 +13,7 @@ import numpy as np
 
 from . import skeleton as sk
 from .kinematics import KINEMATICS as KIN, axis_rotations
-from .layout import LAYOUT
+from .layout import FIRST_OF_TYPE, LAYOUT
 
 __all__ = ["Problem", "pose", "root_rotation"]
 
@@ -76,8 +76,7 @@ class Problem:
         self.obs = np.array([_SITE[s] for s in self.sites], dtype=int)
         self.uv = np.asarray(self.uv, dtype=float)
         self.site_chain = np.array([sk.site_chain(s) for s in self.sites], dtype=int)
-        first = [KIN.type_of_segment.tolist().index(t) for t in range(LAYOUT.n_types)]
-        self.log_type0 = np.log(np.asarray(self.lengths0, dtype=float)[first])
+        self.log_type0 = np.log(np.asarray(self.lengths0, dtype=float)[FIRST_OF_TYPE])
         self.forced_pairs = []
         for seg, sign in self.forced.items():
             sg = sk.segment(seg)
