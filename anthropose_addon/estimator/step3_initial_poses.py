@@ -243,7 +243,7 @@ def torso_hypotheses(prob: Problem, s, t, edges):
     return seeds, np.array(targets)
 
 
-def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=None, torso_prior=1.0,
+def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=STEP3_ITER, torso_prior=1.0,
                   free_torso_lengths=True):
     """Step 3 (§4.4): whole-body starting poses, best first.
 
@@ -269,7 +269,6 @@ def initial_poses(prob: Problem, s, t, max_candidates=12, max_seeds=3, max_iter=
     # Step 3 judges depth choices by the clicks, the limits and the initial lengths alone; the
     # population prior on proportions belongs to Step 4.
     prob = dataclasses.replace(prob, proportion_weight=0.0)
-    max_iter = STEP3_ITER if max_iter is None else max_iter
     RA = np.array(seeds)
     XA, costA = fit_torsos(prob, s, t, edges, RA, base_targets, max_iter, torso_prior, free_torso_lengths)
     keep = _distinct_torsos(prob, XA, costA, RA, max_seeds)
@@ -370,7 +369,7 @@ def _chain_costs(prob: Problem, objB: Objective, XB, edges):
     return chain_cost
 
 
-def limb_options(prob: Problem, edges, XA, RA, base_targets, max_candidates=12, max_iter=None, per_limb=3):
+def limb_options(prob: Problem, edges, XA, RA, base_targets, max_candidates=12, max_iter=STEP3_ITER, per_limb=3):
     """Phase B of Step 3: with each torso fixed, every limb under every sign choice of its segments.
 
     Lane b of a torso gives limb c its option ``b mod 2^k_c`` (k_c <= 3 deepest branching segments), so
@@ -400,7 +399,7 @@ def limb_options(prob: Problem, edges, XA, RA, base_targets, max_candidates=12, 
     freeB = np.zeros(LAYOUT.size, dtype=bool)
     freeB[LAYOUT.theta] = CHAIN_DOFS[1:].any(axis=0)
     objB = Objective(prob, RB, edges, targets)
-    XB = objB.minimise(XB, freeB, max_iter=STEP3_ITER if max_iter is None else max_iter).x
+    XB = objB.minimise(XB, freeB, max_iter=max_iter).x
     chain_cost = _chain_costs(prob, objB, XB, edges)
     cands = _combine_options(chain_cost, lane_option, n_opt, S, C, per_limb)[:max_candidates]
     Xc = np.empty((len(cands), LAYOUT.size))
