@@ -11,12 +11,17 @@ Truth
       length too low.  The fix-up: every joint below Chest2 in the hierarchy (lowerneck, Neck, Head, the collars
       and both arms) is shifted by that frame's upperback vector Chest -> Chest2, i.e. along the spine by the
       subject's upperback length (the ASF thorax is that long to 0.2 % on subject 55: 2.310 vs 2.307).
+      The wrist bone is dropped the same way (``lhand`` at offset 0 from ``LeftWrist``, the end of the radius):
+      :func:`wrist_fixed` restores it along the radius, :data:`WRIST_OVER_RADIUS` of its length (forearm /
+      upper arm then 0.949 over the 27 subjects, the joint-centre model 0.955; docs/anthropometry.md §8).
+      The head and hand bones are templates, not the vertex and the knuckle: :data:`AXIS_SITES`.
     * ``cmu_diverse``: one retargeted dummy skeleton (Reallusion "Motion Dummy Male", centimetres), poses only:
       its proportions are not a person's, so limb-ratio errors are not scored on it.  Mapping per
       mocap/cmu_diverse/PROVENANCE.md; the sternal notch ``sp`` is the midpoint of the two clavicle joints; the
       skeleton has no head-top joint, so the vertex ``vx`` is placed along the head bone's local +y (the rig's
-      head axis; within 10 deg of the mean head "up" over the upright frames of 01_01) at
-      ``HD_fraction * stature`` from the head joint, ``HD_fraction`` from the estimator's population-mean model.
+      head axis; within 10 deg of the mean head "up" over the upright frames of 01_01).
+    * :data:`AXIS_SITES` (both families): a site with no faithful joint is placed from another site along a bone's
+      axis at the estimator's population-mean length for that segment (``HD_fraction * stature`` for the vertex).
 
     Stature (the unit of every error): a documented proxy, the same for both families: the straightened chain
     ankle height + shank + thigh + |pelvis centre - waist| + |waist - sp| + |sp - at| + |at - vx|, with the
@@ -62,9 +67,9 @@ ANKLE_HEIGHT_FRACTION = 0.039
 #: Site -> BVH joint name, or a tuple of joints whose midpoint is the site.
 SITE_MAPS: dict[str, dict[str, str | tuple[str, ...]]] = {
     "cmu_bvh_3dsmax": {
-        "wt": "Hips", "sp": "lowerneck", "at": "Head", "vx": "Head_end",
+        "wt": "Hips", "sp": "lowerneck", "at": "Head",
         "ls": "LeftShoulder", "rs": "RightShoulder", "le": "LeftElbow", "re": "RightElbow",
-        "lw": "LeftWrist", "rw": "RightWrist", "lhd": "LFingers", "rhd": "RFingers",
+        "lw": "LeftWrist", "rw": "RightWrist",
         "lh": "LeftHip", "rh": "RightHip", "lk": "LeftKnee", "rk": "RightKnee",
         "la": "LeftAnkle", "ra": "RightAnkle", "lf": "LeftToe_end", "rf": "RightToe_end",
     },
@@ -78,7 +83,19 @@ SITE_MAPS: dict[str, dict[str, str | tuple[str, ...]]] = {
         "la": "CC_Base_L_Foot", "ra": "CC_Base_R_Foot", "lf": "CC_Base_L_MidToe1_end", "rf": "CC_Base_R_MidToe1_end",
     },
 }
-_DUMMY_HEAD = "CC_Base_Head"
+#: Sites a skeleton has no faithful joint for, placed from another site along one of its bones at the
+#: population-mean length of the segment between them (a fraction of stature): site -> (from site, axis), the axis
+#: a pair of joints (the unit vector from the first to the second) or one joint (its local +y).
+#:
+#: * the vertex: the CMU head bone ends 0.06 statures above the head joint, at the headband markers (the
+#:   population's tragion-vertex is 0.076); the dummy has no head-top joint.  Its local +y is the rig's head axis.
+#: * the knuckle (CMU): the hand bones are one template scaled by the hand (fingers/hand 0.806, thumb/hand 1.158
+#:   in all 29 files); wrist -> LFingers is 0.022 statures, half a real wrist-knuckle (0.048).
+AXIS_SITES: dict[str, dict[str, tuple[str, str | tuple[str, str]]]] = {
+    "cmu_bvh_3dsmax": {"vx": ("at", ("Head", "Head_end")), "lhd": ("lw", ("LeftWrist", "LFingers")),
+                       "rhd": ("rw", ("RightWrist", "RFingers"))},
+    "cmu_diverse": {"vx": ("at", "CC_Base_Head")},
+}
 #: Families whose skeleton is the subject's own (proportions are ground truth).
 OWN_SKELETON = ("cmu_bvh_3dsmax",)
 
@@ -89,19 +106,43 @@ def bench_clips(split_file: Path = SPLIT_FILE) -> dict[str, list[str]]:
     return {k: list(v) for k, v in bench.items() if isinstance(v, list) and k in SITE_MAPS}
 
 
+def _subtree(bvh, root: str, inclusive: bool) -> list[int]:
+    """Indices of ``root``'s descendants (and ``root`` itself if ``inclusive``), hierarchy order."""
+    r = bvh.index(root)
+    below = {r} if inclusive else set()
+    for k, j in enumerate(bvh.joints):  # joints come in hierarchy order: a parent precedes its children
+        if j.parent == r or j.parent in below:
+            below.add(k)
+    return sorted(below)
+
+
 def thorax_fixed(bvh, P: np.ndarray) -> np.ndarray:
     """Restore the cgspeed 3dsMax BVH's missing thorax: shift every descendant of Chest2 by Chest -> Chest2.
 
     ``P``: (n_frames, n_joints, 3) global positions of ``bvh``; returns a corrected copy.
     """
     c2, c1 = bvh.index("Chest2"), bvh.index("Chest")
-    below = set()
-    for k, j in enumerate(bvh.joints):  # joints come in hierarchy order: a parent precedes its children
-        if j.parent == c2 or j.parent in below:
-            below.add(k)
     Q = P.copy()
-    idx = sorted(below)
-    Q[:, idx] += (P[:, c2] - P[:, c1])[:, None, :]
+    Q[:, _subtree(bvh, "Chest2", inclusive=False)] += (P[:, c2] - P[:, c1])[:, None, :]
+    return Q
+
+
+#: The CMU ASF wrist bone (``lwrist``: the forearm's twist, dof ``ry``, along the radius) is this fraction of
+#: the radius; the cgspeed BVH drops it (``lhand`` at offset 0 from ``LeftWrist``), as it drops the thorax.
+WRIST_OVER_RADIUS = 0.5
+
+
+def wrist_fixed(bvh, P: np.ndarray) -> np.ndarray:
+    """Restore the cgspeed 3dsMax BVH's missing wrist bones: shift ``LeftWrist`` (and ``RightWrist``) and
+    everything below it along the forearm by :data:`WRIST_OVER_RADIUS` of the radius (Elbow -> Wrist).
+
+    Without it the "wrist" is the end of the radius, 0.63 upper arms from the elbow on the 27 subjects, where
+    no joint-centre relation puts it (de Leva 1996: 0.95); with it, 0.95 (docs/anthropometry.md §8).
+    """
+    Q = P.copy()
+    for side in ("Left", "Right"):
+        radius = P[:, bvh.index(side + "Wrist")] - P[:, bvh.index(side + "Elbow")]
+        Q[:, _subtree(bvh, side + "Wrist", inclusive=True)] += WRIST_OVER_RADIUS * radius[:, None, :]
     return Q
 
 
@@ -116,25 +157,26 @@ class Clip:
         self.frames = np.arange(0, len(b.frames), step)
         P, R = global_transforms(b, self.frames)
         if family == "cmu_bvh_3dsmax":
-            P = thorax_fixed(b, P)
+            P = wrist_fixed(b, thorax_fixed(b, P))
         P = P * UNIT_M[family]
         sites = {}
         for site, j in SITE_MAPS[family].items():
             sites[site] = np.mean([P[:, b.index(x)] for x in j], axis=0) if isinstance(j, tuple) else P[:, b.index(j)]
-        if "vx" not in sites:  # the dummy: no head-top joint; the head's local +y, scaled below
-            up = R[:, b.index(_DUMMY_HEAD)][:, :, 1]
+        axes = {}
+        for site, (_, ax) in AXIS_SITES.get(family, {}).items():
+            v = P[:, b.index(ax[1])] - P[:, b.index(ax[0])] if isinstance(ax, tuple) else R[:, b.index(ax)][:, :, 1]
+            axes[site] = v / np.linalg.norm(v, axis=-1, keepdims=True)
         seg = lambda a, c: np.linalg.norm(sites[c] - sites[a], axis=-1)
         pv = 0.5 * (sites["lh"] + sites["rh"])
         legs = 0.5 * (seg("la", "lk") + seg("ra", "rk") + seg("lk", "lh") + seg("rk", "rh"))
         chain = (np.percentile(legs, 95) + np.percentile(np.linalg.norm(sites["wt"] - pv, axis=-1), 95)
                  + np.percentile(seg("wt", "sp"), 95) + np.percentile(seg("sp", "at"), 95))
-        if "vx" in sites:
-            chain += np.percentile(seg("at", "vx"), 95)
-            self.stature_m = float(chain / (1.0 - ANKLE_HEIGHT_FRACTION))
-        else:
-            f_hd = A.population_edge_length("ansur2", "at", "vx")
-            self.stature_m = float(chain / (1.0 - ANKLE_HEIGHT_FRACTION - f_hd))
-            sites["vx"] = sites["at"] + f_hd * self.stature_m * up
+        # the head's length is the population's (vx is axis-placed in both families): stature solves
+        # chain + f_hd * stature = (1 - ankle height) * stature
+        f_hd = A.population_edge_length("ansur2", "at", "vx")
+        self.stature_m = float(chain / (1.0 - ANKLE_HEIGHT_FRACTION - f_hd))
+        for site, (start, _) in AXIS_SITES.get(family, {}).items():
+            sites[site] = sites[start] + A.population_edge_length("ansur2", start, site) * self.stature_m * axes[site]
         self.site_names = [s for s in sk.SITES if s in sites]
         self.sites = np.stack([sites[s] for s in self.site_names], axis=1)   # (n_frames, n_sites, 3)
         self.own_skeleton = family in OWN_SKELETON

@@ -148,8 +148,9 @@ def test_synthetic_trials_get_the_new_metrics_and_anchors():
 
 
 # --- with the real data -------------------------------------------------------------------------------------------
-def test_thorax_fixup_and_lsp_mapping_on_a_frame(shared_dir):
-    from evaluation.bench import SITE_MAPS, UNIT_M, Clip, click_sets, thorax_fixed
+def test_thorax_and_wrist_fixups_and_lsp_mapping_on_a_frame(shared_dir):
+    from evaluation.bench import (AXIS_SITES, SITE_MAPS, UNIT_M, WRIST_OVER_RADIUS, Clip, click_sets, thorax_fixed,
+                                  wrist_fixed)
     from evaluation.bvh import global_positions, read_bvh
     f = shared_dir / "mocap" / "cmu_bvh_3dsmax" / "55_04.bvh"
     b = read_bvh(f)
@@ -164,13 +165,29 @@ def test_thorax_fixup_and_lsp_mapping_on_a_frame(shared_dir):
         assert np.allclose(Q[:, ix(j)] - P[:, ix(j)], upperback)
     for j in ("Hips", "Chest", "Chest2", "LeftKnee", "RightToe_end"):
         assert np.allclose(Q[:, ix(j)], P[:, ix(j)])
+    # the wrist: the BVH hand hangs at the end of the radius (offset 0); restored, the wrist and the whole hand
+    # move on along the forearm by the dropped wrist bone, and nothing above the wrist moves
+    assert np.allclose(P[:, ix("lhand")], P[:, ix("LeftWrist")])
+    W = wrist_fixed(b, Q)
+    for side in ("Left", "Right"):
+        radius = Q[:, ix(side + "Wrist")] - Q[:, ix(side + "Elbow")]
+        assert np.allclose(np.linalg.norm(radius, axis=-1), np.linalg.norm(b.joints[ix(side + "Wrist")].offset))
+        fingers = side[0] + "Fingers"
+        for j in (side + "Wrist", fingers, fingers + "_end"):
+            assert np.allclose(W[:, ix(j)] - Q[:, ix(j)], WRIST_OVER_RADIUS * radius)
+        for j in (side + "Elbow", side + "Shoulder", "Head"):
+            assert np.allclose(W[:, ix(j)], Q[:, ix(j)])
     clip = Clip("cmu_bvh_3dsmax", f, 200 * b.frame_time)
     assert list(clip.frames[:2]) == [0, 200]
     lsp = click_sets("lsp", clip.site_names)
     assert lsp == list(LSP_JOINT_SITES)
+    placed = AXIS_SITES["cmu_bvh_3dsmax"]
+    assert set(clip.site_names) == set(SITE_MAPS["cmu_bvh_3dsmax"]) | set(placed)
     for k, site in enumerate(clip.site_names):
+        if site in placed:
+            continue
         j = SITE_MAPS["cmu_bvh_3dsmax"][site]
-        assert np.allclose(clip.sites[:2, k], Q[:, ix(j)] * UNIT_M["cmu_bvh_3dsmax"])
+        assert np.allclose(clip.sites[:2, k], W[:, ix(j)] * UNIT_M["cmu_bvh_3dsmax"])
     S_ = dict(zip(clip.site_names, clip.sites[0]))
     # not mirrored: (left hip - right hip) x up points where the feet point (x left, y up, z forward)
     fwd = np.cross(S_["lh"] - S_["rh"], S_["sp"] - 0.5 * (S_["lh"] + S_["rh"]))
@@ -178,6 +195,15 @@ def test_thorax_fixup_and_lsp_mapping_on_a_frame(shared_dir):
     assert 1.4 < clip.stature_m < 2.0
     # the neck base sits near shoulder height, no longer a thorax below it
     assert abs(S_["sp"][1] - 0.5 * (S_["ls"][1] + S_["rs"][1])) < 0.06
+    # forearm / upper arm as a joint-centre forearm (0.63 before the wrist was restored)
+    fa = np.linalg.norm(S_["lw"] - S_["le"]) / np.linalg.norm(S_["le"] - S_["ls"])
+    assert np.isclose(fa, (1 + WRIST_OVER_RADIUS) * 3.3324 / 5.7071, rtol=1e-3)  # subject 55's ASF lradius, lhumerus
+    # axis-placed sites: on their bone's axis, at the population's length
+    Wm = W[0] * UNIT_M["cmu_bvh_3dsmax"]
+    for site, (start, (a, c)) in placed.items():
+        v, axis = S_[site] - S_[start], Wm[ix(c)] - Wm[ix(a)]
+        assert np.isclose(v @ axis, np.linalg.norm(v) * np.linalg.norm(axis))
+        assert np.isclose(np.linalg.norm(v) / clip.stature_m, A.population_edge_length("ansur2", start, site))
 
 
 def test_dummy_skeleton_sites(shared_dir):

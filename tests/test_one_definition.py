@@ -8,7 +8,7 @@ import pytest
 from anthropose_addon.estimator import anthropometry, formats, keypoints, skeleton as sk
 from anthropose_addon.estimator.camera import ScaledOrthographic, kabsch
 from evaluation import anchors, config, metrics
-from evaluation.bench import SITE_MAPS
+from evaluation.bench import AXIS_SITES, SITE_MAPS
 from evaluation.bvh import MAPPINGS, _kabsch
 
 
@@ -57,11 +57,15 @@ def test_coco_click_set_is_the_keypoint_mapping():
 def test_bvh_bone_pairs_agree_with_the_bench_joint_centres():
     # bvh.MAPPINGS (bone directions for retargeting) and bench.SITE_MAPS (joint centres as truth) answer
     # different questions and differ on purpose at the torso, clavicles, head and feet; on the limbs they
-    # must name the same joints.
+    # must name the same joints, and a site the bench places along a bone (AXIS_SITES) uses that bone's axis.
     limbs = [s for s in sk.SEGMENT_NAMES if sk.segment_part(s)[0] in ("upper arm", "forearm", "thigh", "shank", "hand")]
     for bone_family, site_family in (("cmu_3dsmax", "cmu_bvh_3dsmax"), ("cmu_reallusion", "cmu_diverse")):
+        placed = AXIS_SITES.get(site_family, {})
         for seg in limbs:
             a, b = sk.segment_sites(seg)
+            if b in placed:
+                assert placed[b][0] == a and MAPPINGS[bone_family][seg] == placed[b][1], seg
+                continue
             assert MAPPINGS[bone_family][seg] == (SITE_MAPS[site_family][a], SITE_MAPS[site_family][b]), seg
 
 

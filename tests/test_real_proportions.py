@@ -52,8 +52,12 @@ def test_joint_centres_move_the_arm_toward_real_people(fresh):
         assert r["LUL/LUA"][jc]["cmu_mean_abs_rel_error"] < r["LUL/LUA"][old]["cmu_mean_abs_rel_error"]
         # the leg ratio is untouched by the definitions (same landmarks)
         assert r["LLL/LUL"][jc] == r["LLL/LUL"][old]
-    # the BVH forearm is flagged, not used as evidence
-    assert r["LLA/LUA"]["comparable"] is False
+    # the forearm, with the BVH's dropped wrist bone restored, is a joint-centre forearm: the joint-centre
+    # model is within half a model SD of the CMU mean, the bony one (radiale-stylion) several SDs off
+    fa = r["LLA/LUA"]
+    assert fa["comparable"] is True
+    for pop in ("ansur2-male", "ansur2"):
+        assert abs(fa[f"joint_centre:{pop}"]["cmu_mean_z"]) < 0.5 < 2.0 < abs(fa[f"landmark:{pop}"]["cmu_mean_z"])
 
 
 @pytest.mark.shared

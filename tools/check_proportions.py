@@ -13,10 +13,10 @@ the earlier bony-landmark lengths (acromion-radiale, ...).
 
 Only limb lengths and limb ratios are used: the BVH torso lacks the thorax bone (PROVENANCE caveat), so
 no torso or stature ratio is taken from it; the upper arm is normalised by the leg (thigh + shank)
-instead of stature.  The BVH forearm is reported but flagged: elbow -> "LeftWrist" is 0.63 upper arms,
-which no joint-centre or bony-landmark relation gives (de Leva 0.95, ANSUR radiale-stylion 0.80), and
-``lhand`` sits at offset 0 from ``LeftWrist`` the way ``lowerneck`` sits at offset 0 where the thorax was
-dropped; we read it as the ASF ``lwrist`` bone also missing (not verified against the ASF files).
+instead of stature.  The BVH forearm lacks the ASF wrist bone (``lhand`` sits at offset 0 from
+``LeftWrist``, the way ``lowerneck`` sits at offset 0 where the thorax was dropped): elbow -> "LeftWrist" is
+the radius alone, 0.63 upper arms.  The forearm is the radius plus the restored wrist bone,
+``evaluation.bench.WRIST_OVER_RADIUS`` of it (the bench restores it the same way).
 
 2. **LSP / LSP-extended annotations** (``../shared/data/annotations2d``): 12 000 people whose joints were
 clicked by annotators, i.e. the sites *as people click them*.  Only 2D lengths exist, so for every person
@@ -45,6 +45,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from anthropose_addon.estimator.keypoints import LSP_JOINT_SITES  # noqa: E402
+from evaluation.bench import WRIST_OVER_RADIUS  # noqa: E402
 from evaluation.bvh import read_bvh  # noqa: E402
 
 DEFAULT_SHARED = REPO.parent / "shared" / "data"
@@ -54,7 +55,7 @@ FORMAT = "anthropose-real-proportions/1"
 #: Length name -> (left BVH joint, right BVH joint): the length is the joint's offset from its parent.
 BVH_LENGTHS = {
     "LUA": ("LeftElbow", "RightElbow"),        # shoulder joint -> elbow
-    "LLA": ("LeftWrist", "RightWrist"),        # elbow -> "wrist" (see the forearm caveat)
+    "LLA": ("LeftWrist", "RightWrist"),        # elbow -> end of radius; x (1 + WRIST_OVER_RADIUS) below
     "LUL": ("LeftKnee", "RightKnee"),          # hip joint -> knee
     "LLL": ("LeftAnkle", "RightAnkle"),        # knee -> ankle
     "LC": ("LeftShoulder", "RightShoulder"),   # collar -> shoulder joint (the clavicle bone itself)
@@ -62,7 +63,7 @@ BVH_LENGTHS = {
 
 #: Ratios checked: numerator, denominator (a tuple is a sum).  ``comparable`` False = BVH caveat.
 RATIOS = (
-    ("LLA/LUA", "LLA", "LUA", False),
+    ("LLA/LUA", "LLA", "LUA", True),
     ("LLL/LUL", "LLL", "LUL", True),
     ("LUL/LUA", "LUL", "LUA", True),
     ("LUA/(LUL+LLL)", "LUA", ("LUL", "LLL"), True),
@@ -97,6 +98,7 @@ def cmu_lengths(mocap_dir: Path) -> dict[str, dict[str, float]]:
         b = read_bvh(f)
         off = {j.name: np.asarray(j.offset, float) for j in b.joints}
         d = {k: float(np.mean([np.linalg.norm(off[l]), np.linalg.norm(off[r])])) for k, (l, r) in BVH_LENGTHS.items()}
+        d["LLA"] *= 1.0 + WRIST_OVER_RADIUS  # the dropped wrist bone
         per.setdefault(f.name.split("_")[0], []).append(d)
     return {s: {k: float(np.mean([d[k] for d in v])) for k in BVH_LENGTHS} for s, v in sorted(per.items())}
 
@@ -236,8 +238,8 @@ def check(shared: Path | str = DEFAULT_SHARED) -> dict:
                 "projected lengths (foreshortened: an indication, not a measurement). CMU: each subject's own calibrated skeleton (BVH offsets, L/R averaged, clips of one subject "
                 "averaged). ANSUR: per-subject ratios of the joint-centre model (anthropometry.json) and of the "
                 "earlier bony-landmark model. cmu_mean_abs_rel_error: mean |model mean ratio - subject ratio| / "
-                "subject ratio over the CMU subjects (the population-mean predictor). LLA/LUA is not comparable: "
-                "the BVH forearm appears to lack the ASF wrist bone. No torso ratio: the BVH lacks the thorax.",
+                "subject ratio over the CMU subjects (the population-mean predictor). LLA: the BVH radius plus "
+                "the dropped ASF wrist bone (WRIST_OVER_RADIUS of it). No torso ratio: the BVH lacks the thorax.",
         "ratios": ratios,
         "annotations2d": {k: {"neck_above_shoulders": v["neck_above_shoulders"]} for k, v in annot.items()},
         "summary": summary,
