@@ -188,3 +188,24 @@ def test_rigid_bodies_are_rigid_and_cover_the_clickable_sites():
     for c in range(1, s3.N_CHAINS):
         moved = kin.KINEMATICS.dof_moved[s3.CHAIN_DOFS[c]].any(axis=0)
         assert {sk.site_chain(sk.SITES[k]) for k in np.flatnonzero(moved)} == {c}
+
+
+def test_mbr_first_prefers_the_pose_the_near_ties_agree_on():
+    from types import SimpleNamespace
+    from anthropose_addon.estimator import step4_minimise as s4
+    st = sk.model_stature(np.full(len(sk.SEGMENT_NAMES), 100.0))
+    base = sk.rest_sites(np.full(len(sk.SEGMENT_NAMES), 100.0))
+    def hyp(key, dz):
+        P = np.array(base, float)
+        P[sk.site_index("lw"), 2] += dz * st
+        return SimpleNamespace(rank_key=key, sites=P, lengths=np.full(len(sk.SEGMENT_NAMES), 100.0))
+    # the best key is an outlier (wrist 30 % of stature in front); two nearly as good agree on a flat wrist,
+    # and of the two the better key is chosen
+    hyps = [hyp(10.0, 0.3), hyp(12.0, 0.0), hyp(13.0, 0.0)]
+    assert s4.mbr_first(hyps) == 1
+    # a clear winner stays first: the others weigh nothing at a gap of 20 temperatures
+    far = [hyp(10.0, 0.3), hyp(10.0 + 20 * s4.MBR_TEMPERATURE, 0.0), hyp(10.0 + 21 * s4.MBR_TEMPERATURE, 0.01)]
+    assert s4.mbr_first(far) == 0
+    # only the clicked sites count: with the wrist unclicked the three are one pose, the best key wins
+    clicked = [sk.site_index(s) for s in ("ls", "rs", "lh", "rh")]
+    assert s4.mbr_first(hyps, clicked) == 0

@@ -37,4 +37,4 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
     if optimise and s4.REBRANCH_CANDIDATES:
         hyps += s4.rebranch(prob, min(hyps, key=lambda h: h.rank_key), s4.REBRANCH_CANDIDATES, max_iter=max_iter,
                             free_lengths=free_lengths)
-    return s4.distinct(hyps, max_hypotheses)
+    return s4.distinct(hyps, max_hypotheses, sites=prob.obs)

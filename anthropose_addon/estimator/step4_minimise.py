@@ -28,7 +28,7 @@ from .priors import load_pose_prior
 from .problem import Problem, pose
 from .step3_initial_poses import CHAIN_DOFS, POSE_PRIOR_WEIGHT, limb_options, make_edges, start_vector
 
-__all__ = ["Hypothesis", "refine", "describe", "distinct", "rebranch", "warm_solve", "warm_vector",
+__all__ = ["Hypothesis", "refine", "describe", "distinct", "mbr_first", "rebranch", "warm_solve", "warm_vector",
            "flip_edges", "pose_naturalness"]
 
 #: Weight of the Step-3 plausibility score when ranking refined hypotheses.
@@ -175,14 +175,17 @@ def pose_naturalness(theta):
     return 2.0 * float(load_pose_prior().nll(np.asarray(theta, float)))
 
 
-def distinct(hyps, max_hypotheses):
-    """Best first (:attr:`Hypothesis.rank_key`), dropping near-duplicates (same pose within 1 % of stature).
+def distinct(hyps, max_hypotheses, sites=None):
+    """Best first, dropping near-duplicates (same pose within 1 % of stature); the first by :func:`mbr_first`.
 
     Exact or nearly exact clicks let many depth choices fit equally well after Step 4, so the order
     also weighs how well each hypothesis' depth choices fitted the joint limits and the known lengths
-    in Step 3.
+    in Step 3.  ``sites``: the clicked sites' indices, for :func:`mbr_first` (None: every site).
     """
     hyps = sorted(hyps, key=lambda h: h.rank_key)
+    if MBR_POOL > 1 and len(hyps) > 1:
+        first = mbr_first(hyps[:MBR_POOL], sites)
+        hyps = [hyps[first]] + hyps[:first] + hyps[first + 1:]
     kept = []
     for h in hyps:
         if not any(np.max(np.abs(h.sites - k.sites)) < 0.01 * sk.model_stature(k.lengths) for k in kept):
@@ -190,6 +193,35 @@ def distinct(hyps, max_hypotheses):
         if len(kept) >= max_hypotheses:
             break
     return kept
+
+
+#: The first hypothesis is the minimum-Bayes-risk choice among this many best by rank key (1: the best key).
+MBR_POOL = 12
+#: Rank-key units per e-fold of a hypothesis' weight in that choice.  Bench (render_configs/bench.toml, 100 cases
+#: per group; captured hypotheses re-chosen offline, which reproduces a bench run exactly), top-1 3D % / worse
+#: than flat, best key -> MBR: full clicks 4.50 -> 4.21 % / 22 -> 20 % (no marks), 4.35 -> 4.28 % / 24 -> 23 %
+#: (marks); LSP clicks 3.42 -> 3.40 % / 11 -> 11 %, 3.29 -> 3.23 % / 10 -> 11 %.  Flatter weights help the bench a
+#: little more (100: full 4.12 / 4.18 %) but cost the synthetic eval (150 trials, top-1 PA-MPJPE 5.16 -> 5.45 %,
+#: ratio 3.45 -> 4.12 %; at 30: 5.03 %, 3.50 %): its poses are well modelled and its best key is usually right.
+MBR_TEMPERATURE = 30.0
+
+
+def mbr_first(hyps, sites=None) -> int:
+    """Index of the minimum-Bayes-risk hypothesis of ``hyps`` (sorted best first by rank key).
+
+    The rank key is a cost, i.e. a negative log posterior up to scale; the choice minimises the expected
+    distance to the others, ``sum_j w_j D(h, h_j)``, ``w_j = exp(-(key_j - key_0) / MBR_TEMPERATURE)`` and ``D``
+    the mean distance of the clicked sites in statures, each pose centred.  When the best keys are close, the
+    pose they agree on wins over an outlier that fits a little better: the ranking's near-ties were its
+    failures on real people (the top-1 flipped between distant poses under a pixel of change).
+    """
+    idx = slice(None) if sites is None else np.asarray(sites, dtype=int)
+    keys = np.array([h.rank_key for h in hyps])
+    Z = np.stack([h.sites[idx] / sk.model_stature(h.lengths) for h in hyps])
+    Z -= Z.mean(axis=1, keepdims=True)
+    D = np.linalg.norm(Z[:, None] - Z[None], axis=-1).mean(axis=-1)
+    w = np.exp(-(keys - keys.min()) / MBR_TEMPERATURE)
+    return int(np.argmin(D @ w))
 
 
 def _fit_and_polish(prob: Problem, X, R_ref, keep, free_lengths, max_iter):
