@@ -209,3 +209,35 @@ def test_mbr_first_prefers_the_pose_the_near_ties_agree_on():
     # only the clicked sites count: with the wrist unclicked the three are one pose, the best key wins
     clicked = [sk.site_index(s) for s in ("ls", "rs", "lh", "rh")]
     assert s4.mbr_first(hyps, clicked) == 0
+
+
+def test_definition_weights_ease_the_neck_only():
+    from anthropose_addon.estimator.objective import definition_weights
+    w = definition_weights(["sp", "ls", "lw", "vx"], 0.015)
+    d = sk.SITE_DEFINITION_SD["sp"]
+    assert np.isclose(w[0], 1 / np.sqrt(1 + (d / 0.015) ** 2)) and w[0] < 0.5
+    assert np.all(w[1:] == 1.0)       # joint centres and the head top: as hard as a click
+
+
+def test_a_neck_clicked_off_the_model_yields_to_the_joints():
+    """The neck base clicked 3 % of stature above where the model puts it (where LSP annotators click it, above
+    the shoulder line): the fit keeps the shoulders, hips and elbows on their clicks and lets the neck go.
+    Seeds whose unmoved clicks the fit reproduces (< 2 px at those joints; seeds 103, 105 and 108 end in
+    another local minimum with or without the move)."""
+    import sys
+    from anthropose_addon.estimator import estimate
+    from anthropose_addon.estimator.camera import ScaledOrthographic
+    from conftest import REPO
+    sys.path.insert(0, str(REPO / "tests"))
+    from test_estimator import synthetic
+    gaps_sp, gaps_joints = [], []
+    for seed in (101, 102, 106, 109, 110):
+        obs, *_ = synthetic(seed, scale=500.0)
+        obs["landmarks"]["sp"][1] -= 0.03 * 500.0           # image y points down: 15 px higher
+        h = estimate(obs)["hypotheses"][0]
+        cam = ScaledOrthographic.from_dict(h["camera"])
+        uv = lambda s: cam.project(np.asarray(h["sites"][s], float)[None])[0]
+        gaps_sp.append(np.linalg.norm(uv("sp") - obs["landmarks"]["sp"]))
+        gaps_joints.append(max(np.linalg.norm(uv(s) - obs["landmarks"][s]) for s in ("ls", "rs", "lh", "rh", "le", "re")))
+    assert np.median(gaps_sp) > 7.5            # most of the 15 px is left at the neck ...
+    assert np.median(gaps_joints) < 3.0        # ... not spread over the torso's joints

@@ -25,6 +25,7 @@ from .formats import ESTIMATE_FORMAT, MIN_SITES, Observation, parse_observation
 from .kinematics import KINEMATICS as KIN
 from .limits import joint_limits
 from .methods import METHODS, policy
+from .objective import definition_weights
 
 __all__ = ["estimate", "check_options", "METHODS", "MIN_SITES"]
 
@@ -242,6 +243,7 @@ def estimate(observation, **options) -> dict:
         s0 = s_min
     if pol.priors:
         prob.robust_px = s4.ROBUST_FRACTION * s0     # s0: the person's height in pixels, roughly
+        prob.site_weight = definition_weights(prob.sites, s4.ROBUST_FRACTION)
     with _SingleThreadBLAS():
         hyps = _solve(prob, obs, o, s0)
     if not hyps or not all(np.all(np.isfinite(h.sites)) for h in hyps):

@@ -138,6 +138,20 @@ class Evaluation:
 # The blocks
 # ---------------------------------------------------------------------------
 
+def definition_weights(sites, click_sd: float) -> np.ndarray:
+    """Per site, ``1 / sqrt(1 + (d / click_sd)^2)``: ``d`` its definition SD (:data:`.skeleton.SITE_DEFINITION_SD`,
+    statures) against a click's, ``click_sd`` (statures); 1 for a joint centre.
+
+    A site whose place varies between annotators and skeletons (the neck base) then pulls on the torso as
+    the uncertainty of its definition allows, not as hard as a joint centre.  Bench (LSP clicks, 100 cases per
+    group, the neck at the CMU skeletons' place / 0.12 shoulder widths higher, where annotators click it), top-1 3D
+    % and worse than flat, weight 1 -> 0.3: 3.40 -> 3.15 % and 11 -> 6 % / 3.78 -> 3.69 % and 19 -> 12 % (no marks);
+    3.23 -> 3.17 % and 11 -> 7 % / 3.90 -> 3.58 % and 20 -> 13 % (marks).  0.1 did as well as 0.3.
+    """
+    d = np.array([sk.SITE_DEFINITION_SD.get(s, 0.0) for s in sites], float)
+    return 1.0 / np.sqrt(1.0 + (d / click_sd) ** 2)
+
+
 class ImageBlock:
     """Reprojection error of the clicked sites (§4.3 under §3.3's camera), 2 rows per site, pixels.
 
@@ -153,6 +167,8 @@ class ImageBlock:
         self.obs = prob.obs if site_mask is None else prob.obs[site_mask]
         self.uv = prob.uv if site_mask is None else prob.uv[site_mask]
         self.robust_px = prob.robust_px
+        w = prob.site_weight
+        self.weight = None if w is None else np.asarray(w, float) if site_mask is None else np.asarray(w, float)[site_mask]
         self.size = 2 * len(self.obs)
         self.sites = self.obs
 
@@ -160,6 +176,8 @@ class ImageBlock:
         o, B = self.obs, ev.B
         cam = ScaledOrthographic(ev.s, ev.X[:, LAYOUT.translation])
         r_img = cam.project(ev.P[:, o]) - self.uv[None]                 # (B, n, 2)
+        if self.weight is not None:
+            r_img = r_img * self.weight[None, :, None]
         wr = wg = None
         if self.robust_px > 0:
             c2 = self.robust_px ** 2
@@ -179,6 +197,8 @@ class ImageBlock:
             J[:, :, 1, c[LAYOUT.ty]] = 1.0
         # the camera is linear: d(u, v) = s (dx, -dy)
         J[:, :, :, ev.pose_cols] = (ev.s[:, None, None, None] * _FLIP_Y) * ev.pose_jacobian_xy(o)
+        if self.weight is not None:
+            J *= self.weight[None, :, None, None]
         if wg is None:
             return Rows(r, J.reshape(B, self.size, ev.nf))
         J *= wg[:, :, None, None]

@@ -71,6 +71,9 @@ class Problem:
     parallel_weight: float = 0.0
     #: Scale (pixels) of the Cauchy loss on the clicks (0: plain least squares).
     robust_px: float = 0.0
+    #: Per clicked site, the weight of its reprojection rows (None: all 1; see
+    #: :func:`.objective.definition_weights`).
+    site_weight: np.ndarray = None
 
     def __post_init__(self):
         self.obs = np.array([_SITE[s] for s in self.sites], dtype=int)

@@ -69,7 +69,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
-    "PAPER_SITES", "SITES", "SITE_DESCRIPTIONS", "SITE_DEFINITIONS", "SEGMENTS", "SEGMENT_NAMES", "JOINTS", "DOFS",
+    "PAPER_SITES", "SITES", "SITE_DESCRIPTIONS", "SITE_DEFINITIONS", "SITE_DEFINITION_SD", "SEGMENTS", "SEGMENT_NAMES", "JOINTS", "DOFS",
     "SYMMETRIC_PAIRS", "LENGTH_TYPES", "Segment", "Joint", "Dof", "CHAINS", "RIGID_BODIES", "RigidBody",
     "site_chain", "joint_chain", "segment_sites",
     "site_index", "segment_index", "segment_of_site", "REST_DIRECTION",
@@ -141,6 +141,13 @@ SITE_DEFINITIONS: dict[str, str] = {
           "(LSP/MPII 'head top').",
     "pv": "Pelvis centre: midway between the two hip joint centres; derived, never clicked.",
 }
+#: How far, 1 SD in statures, the place of a site varies between the people and the skeletons that define it,
+#: beyond a click's own error; unlisted sites (joint centres, which annotators agree on): 0.  The neck base
+#: ``sp``: LSP annotators click it 0.22 shoulder widths above the line of the shoulder joint centres, LSP-extended
+#: ones 0.11 (docs/anthropometry.md §8), the CMU skeletons put it 0.21 below (a shoulder width is ~0.2 statures).
+#: The objective weighs each click by it (:func:`.objective.definition_weights`).
+SITE_DEFINITION_SD: dict[str, float] = {"sp": 0.045}
+
 for _s in SITES:
     if _s not in SITE_DEFINITIONS and _s[0] == "r":
         SITE_DEFINITIONS[_s] = SITE_DEFINITIONS["l" + _s[1:]].replace("Left", "Right")
