@@ -17,11 +17,11 @@ from ..estimator.errors import AnthroposeError
 from . import drag, overlay, props, state
 from .state import UserError
 
-_ACTIVE_PLACEMENT = {"site": None}
-
-
-def active_placement_site():
-    return _ACTIVE_PLACEMENT["site"]
+def _set_placing_site(context, site):
+    """The site Place Landmarks asks for next, on the WindowManager's transient UI state (the overlay reads it)."""
+    ui = props.ui_state(context)
+    if ui is not None:
+        ui.placing_site = site or ""
 
 
 def _settings(context):
@@ -496,7 +496,7 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
 
     def _update_header(self, context, text=None):
         site = self._current(context)
-        _ACTIVE_PLACEMENT["site"] = site
+        _set_placing_site(context, site)
         if text is not None:
             text = f"Anthropose: {text}"
         elif site is None:
@@ -615,7 +615,7 @@ class ANTHROPOSE_OT_place_landmarks(bpy.types.Operator):
         if self._dirty:
             push_undo("Place Landmarks")
             self._dirty = False
-        _ACTIVE_PLACEMENT["site"] = None
+        _set_placing_site(context, None)
         if getattr(context, "area", None) is not None:
             context.area.header_text_set(None)
             context.area.tag_redraw()

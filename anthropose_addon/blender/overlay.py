@@ -182,8 +182,9 @@ def _draw_callback():
     if settings is None or not settings.show_overlay or not len(settings.landmarks):
         return
     try:
-        from .operators import active_placement_site
-        geom = settings_geometry(context, settings, active_placement_site())
+        from .props import ui_state
+        ui = ui_state(context)
+        geom = settings_geometry(context, settings, (ui.placing_site or None) if ui is not None else None)
         if geom is not None:
             draw_geometry(geom)
     except Exception:  # a draw callback must never raise into the viewport

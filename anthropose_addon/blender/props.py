@@ -121,6 +121,7 @@ class AnthroposeSettings(bpy.types.PropertyGroup):
 
 class AnthroposeUIState(bpy.types.PropertyGroup):
     """Transient UI state (``WindowManager.anthropose_ui``, Rigify style): not in the .blend, not undone."""
+    placing_site: StringProperty(name="Placing site", description="The landmark Place Landmarks asks for next (the overlay rings it)")
     drag_site: StringProperty(name="Dragged site", description="The landmark being dragged in Place Landmarks")
     drag_status: StringProperty(name="Drag", description="Whether the rig follows the dragged landmark")
     last_drag: StringProperty(name="Last drag", description="How the rig followed the last dragged landmark")

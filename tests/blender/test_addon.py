@@ -324,7 +324,8 @@ def test_modal_placement(empty_scene, addon, tmp_path):
     cam = scene.camera
     dg = bpy.context.evaluated_depsgraph_get()
     persp = cam.calc_matrix_camera(dg, x=W, y=H) @ cam.matrix_world.inverted()
-    ctx = types.SimpleNamespace(scene=scene, area=None, workspace=None,
+    ui = bpy.context.window_manager.anthropose_ui
+    ctx = types.SimpleNamespace(scene=scene, area=None, workspace=None, window_manager=bpy.context.window_manager,
                                 region=types.SimpleNamespace(width=W, height=H),
                                 region_data=types.SimpleNamespace(perspective_matrix=persp, view_perspective="CAMERA"))
     ops_mod = sub(addon, "blender.operators")
@@ -332,6 +333,7 @@ def test_modal_placement(empty_scene, addon, tmp_path):
     d.start(ctx)
     s = scene.anthropose
     assert "vx" in d.header  # guided order: the next site's name in the header
+    assert ui.placing_site == "vx"  # the overlay rings it (transient state on the WindowManager)
 
     def click(u, v):  # photo pixels -> region (y up)
         d.modal(ctx, FakeEvent("LEFTMOUSE", "PRESS", u, H - v))
@@ -340,7 +342,7 @@ def test_modal_placement(empty_scene, addon, tmp_path):
     click(300, 40)
     lm = sub(addon, "blender.props").landmark
     assert lm(s, "vx").placed and abs(lm(s, "vx").x - 300) < 0.6 and abs(lm(s, "vx").y - 40) < 0.6
-    assert "ly" in d.header
+    assert "ly" in d.header and ui.placing_site == "ly"
     d.modal(ctx, FakeEvent("S"))  # skip ly
     assert "ry" in d.header and not lm(s, "ly").placed
     click(290, 60)                # ry
@@ -364,6 +366,7 @@ def test_modal_placement(empty_scene, addon, tmp_path):
     assert d.modal(ctx, FakeEvent("MIDDLEMOUSE")) == {"PASS_THROUGH"}
     assert d.modal(ctx, FakeEvent("RET")) == {"FINISHED"}
     assert sum(x.placed for x in s.landmarks) == 7
+    assert ui.placing_site == ""  # nothing is being placed any more
 
 
 # --- panels and overlay ------------------------------------------------------------------
