@@ -217,6 +217,7 @@ def test_definition_weights_ease_the_neck_only():
     d = sk.SITE_DEFINITION_SD["sp"]
     assert np.isclose(w[0], 1 / np.sqrt(1 + (d / 0.015) ** 2)) and w[0] < 0.5
     assert np.all(w[1:] == 1.0)       # joint centres and the head top: as hard as a click
+    assert np.all(definition_weights(list(sk.CLICKABLE_SITES), 0.015) <= 1.0)
 
 
 def test_a_neck_clicked_off_the_model_yields_to_the_joints():

@@ -142,11 +142,9 @@ def definition_weights(sites, click_sd: float) -> np.ndarray:
     """Per site, ``1 / sqrt(1 + (d / click_sd)^2)``: ``d`` its definition SD (:data:`.skeleton.SITE_DEFINITION_SD`,
     statures) against a click's, ``click_sd`` (statures); 1 for a joint centre.
 
-    A site whose place varies between annotators and skeletons (the neck base) then pulls on the torso as
-    the uncertainty of its definition allows, not as hard as a joint centre.  Bench (LSP clicks, 100 cases per
-    group, the neck at the CMU skeletons' place / 0.12 shoulder widths higher, where annotators click it), top-1 3D
-    % and worse than flat, weight 1 -> 0.3: 3.40 -> 3.15 % and 11 -> 6 % / 3.78 -> 3.69 % and 19 -> 12 % (no marks);
-    3.23 -> 3.17 % and 11 -> 7 % / 3.90 -> 3.58 % and 20 -> 13 % (marks).  0.1 did as well as 0.3.
+    A site whose place varies between annotators and skeletons (the neck base, the waist) then pulls on the
+    body as the uncertainty of its definition allows, not as hard as a joint centre.  Measured on the bench:
+    docs/solver.md ("each click weighed by how well its site is defined").
     """
     d = np.array([sk.SITE_DEFINITION_SD.get(s, 0.0) for s in sites], float)
     return 1.0 / np.sqrt(1.0 + (d / click_sd) ** 2)

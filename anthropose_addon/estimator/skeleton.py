@@ -142,11 +142,18 @@ SITE_DEFINITIONS: dict[str, str] = {
     "pv": "Pelvis centre: midway between the two hip joint centres; derived, never clicked.",
 }
 #: How far, 1 SD in statures, the place of a site varies between the people and the skeletons that define it,
-#: beyond a click's own error; unlisted sites (joint centres, which annotators agree on): 0.  The neck base
-#: ``sp``: LSP annotators click it 0.22 shoulder widths above the line of the shoulder joint centres, LSP-extended
-#: ones 0.11 (docs/anthropometry.md §8), the CMU skeletons put it 0.21 below (a shoulder width is ~0.2 statures).
+#: beyond a click's own error; unlisted sites (joint centres, which annotators agree on; the eyes): 0.
 #: The objective weighs each click by it (:func:`.objective.definition_weights`).
-SITE_DEFINITION_SD: dict[str, float] = {"sp": 0.045}
+#:
+#: * ``sp``, the neck base: LSP annotators click it 0.22 shoulder widths above the line of the shoulder joint
+#:   centres, LSP-extended ones 0.11 (docs/anthropometry.md §8), the CMU skeletons put it 0.21 below (a shoulder
+#:   width is ~0.2 statures).
+#: * ``wt``, the waist: "navel level" moves with build and posture, and skeletons root the spine elsewhere (the
+#:   CMU root is 0.022 statures below the model's waist).
+#: * ``at``, the head pivot, between the ears and hidden; the knuckles ``lhd``/``rhd``, under the fingers of a
+#:   fist; the toe tips ``lf``/``rf``, toe or shoe (the CMU toe ends are 0.88 of the model's foot).
+SITE_DEFINITION_SD: dict[str, float] = {"sp": 0.045, "wt": 0.03, "at": 0.02, "lhd": 0.02, "rhd": 0.02,
+                                        "lf": 0.02, "rf": 0.02}
 
 for _s in SITES:
     if _s not in SITE_DEFINITIONS and _s[0] == "r":
