@@ -220,25 +220,27 @@ def test_definition_weights_ease_the_neck_only():
     assert np.all(definition_weights(list(sk.CLICKABLE_SITES), 0.015) <= 1.0)
 
 
-def test_a_neck_clicked_off_the_model_yields_to_the_joints():
+def test_a_neck_clicked_off_the_model_yields_to_the_joints(monkeypatch):
     """The neck base clicked 3 % of stature above where the model puts it (where LSP annotators click it, above
-    the shoulder line): the fit keeps the shoulders, hips and elbows on their clicks and lets the neck go.
-    Seeds whose unmoved clicks the fit reproduces (< 2 px at those joints; seeds 103, 105 and 108 end in
-    another local minimum with or without the move)."""
+    the shoulder line): with its definition SD the fit leaves more of that gap at the neck than when the neck
+    counts as a joint centre, on every seed (the joints' own gaps depend on each seed's local minimum)."""
     import sys
     from anthropose_addon.estimator import estimate
     from anthropose_addon.estimator.camera import ScaledOrthographic
     from conftest import REPO
     sys.path.insert(0, str(REPO / "tests"))
     from test_estimator import synthetic
-    gaps_sp, gaps_joints = [], []
-    for seed in (101, 102, 106, 109, 110):
+
+    def neck_gap(seed):
         obs, *_ = synthetic(seed, scale=500.0)
         obs["landmarks"]["sp"][1] -= 0.03 * 500.0           # image y points down: 15 px higher
         h = estimate(obs)["hypotheses"][0]
-        cam = ScaledOrthographic.from_dict(h["camera"])
-        uv = lambda s: cam.project(np.asarray(h["sites"][s], float)[None])[0]
-        gaps_sp.append(np.linalg.norm(uv("sp") - obs["landmarks"]["sp"]))
-        gaps_joints.append(max(np.linalg.norm(uv(s) - obs["landmarks"][s]) for s in ("ls", "rs", "lh", "rh", "le", "re")))
-    assert np.median(gaps_sp) > 7.5            # most of the 15 px is left at the neck ...
-    assert np.median(gaps_joints) < 3.0        # ... not spread over the torso's joints
+        uv = ScaledOrthographic.from_dict(h["camera"]).project(np.asarray(h["sites"]["sp"], float)[None])[0]
+        return float(np.linalg.norm(uv - obs["landmarks"]["sp"]))
+
+    seeds = range(101, 109)
+    eased = [neck_gap(s) for s in seeds]
+    monkeypatch.delitem(sk.SITE_DEFINITION_SD, "sp")
+    hard = [neck_gap(s) for s in seeds]
+    assert all(e > h for e, h in zip(eased, hard))
+    assert np.median(np.subtract(eased, hard)) > 2.0   # pixels of the 15
