@@ -152,7 +152,9 @@ def test_exact_projections_are_fitted_and_the_truth_is_among_the_hypotheses():
 
 
 def test_click_noise_grows_the_error_smoothly():
+    from anthropose_addon.estimator.camera import ScaledOrthographic
     rms = {}
+    joints = [s_ for s_ in sk.CLICKABLE_SITES if s_ not in sk.SITE_DEFINITION_SD]
     for sigma in (0.0, 1.0, 2.0):
         vals = []
         for seed in range(4):
@@ -160,11 +162,15 @@ def test_click_noise_grows_the_error_smoothly():
             est = estimate(obs, max_hypotheses=3)
             h = est["hypotheses"][0]
             assert all(np.isfinite(v).all() for v in h["sites"].values())
-            vals.append(h["rms_px"])
+            cam = ScaledOrthographic.from_dict(h["camera"])
+            uv = cam.project(np.array([h["sites"][s_] for s_ in joints]))
+            vals.append(float(np.sqrt(np.mean(np.sum((uv - np.array([obs["landmarks"][s_] for s_ in joints])) ** 2, 1)))))
+            assert h["rms_px"] < 8.0          # every click, the vaguely defined ones included
         rms[sigma] = np.median(vals)
-    # the fit absorbs part of the noise, never blows up; with exact clicks the
-    # priors (proportions, least depth: docs/solver.md) trade about a pixel of reprojection
-    assert rms[0.0] < 1.5
+    # over the joint centres (the clicks of vaguely defined sites, skeleton.SITE_DEFINITION_SD, pull less and
+    # keep a model-definition gap that noise does not grow): the fit absorbs part of the noise, never blows up;
+    # with exact clicks the priors (proportions, least depth: docs/solver.md) trade under a pixel
+    assert rms[0.0] < 1.0
     assert rms[1.0] < 2.0 and rms[2.0] < 3.5
     assert rms[2.0] > rms[0.0]
 
