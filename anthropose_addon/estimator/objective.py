@@ -239,6 +239,12 @@ class DepthTargetBlock(_PairDepthBlock):
         return r, np.full((ev.B, self.size), w)
 
 
+#: A segment whose depth the artist forced ends at least this far (statures) out of the image plane, its
+#: distal end toward or away from the camera as asked: a hinge at 0 let least depth lay a flipped forearm flat
+#: (within 1 degree of the image), which shows the artist nothing.  0.01 is 4 degrees on a forearm.
+FORCED_MARGIN = 0.01
+
+
 class DepthOrderBlock(_PairDepthBlock):
     """Hinges that keep a pair's depth order: zero while ``sign (z_j - z_i) >= 0``.
 
@@ -246,14 +252,14 @@ class DepthOrderBlock(_PairDepthBlock):
     started with (it stays in its own depth-sign basin while refined; ``sign`` per lane, (B, K)).
     """
 
-    def __init__(self, name, ii, jj, sign, weight, per_lane):
+    def __init__(self, name, ii, jj, sign, weight, per_lane, margin=0.0):
         super().__init__(name, ii, jj)
-        self.sign, self.weight, self.per_lane = sign, weight, per_lane
+        self.sign, self.weight, self.per_lane, self.margin = sign, weight, per_lane, margin
 
     def values(self, ev):
         sg = self.sign[ev.lanes] if self.per_lane else self.sign[None]
         w = self.weight
-        val = sg * self.depth(ev)
+        val = sg * self.depth(ev) - self.margin
         active = val < 0
         return np.where(active, w * ev.s[:, None] * val, 0.0), active * w * sg
 
@@ -454,7 +460,8 @@ class Objective:
         if prob.forced_pairs:
             fp = prob.forced_pairs
             b.append(DepthOrderBlock("forced", [x[0] for x in fp], [x[1] for x in fp],
-                                     np.array([x[2] for x in fp], dtype=float), prob.forced_weight, per_lane=False))
+                                     np.array([x[2] for x in fp], dtype=float), prob.forced_weight, per_lane=False,
+                                     margin=FORCED_MARGIN))
         b += [LimitsBlock(prob), LengthBoundsBlock(prob)]
         if pose_prior is not None:
             b.append(PosePriorBlock(*pose_prior))

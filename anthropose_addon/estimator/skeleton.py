@@ -148,12 +148,13 @@ SITE_DEFINITIONS: dict[str, str] = {
 #: * ``sp``, the neck base: LSP annotators click it 0.22 shoulder widths above the line of the shoulder joint
 #:   centres, LSP-extended ones 0.11 (docs/anthropometry.md §8), the CMU skeletons put it 0.21 below (a shoulder
 #:   width is ~0.2 statures).
-#: * ``wt``, the waist: "navel level" moves with build and posture, and skeletons root the spine elsewhere (the
-#:   CMU root is 0.022 statures below the model's waist).
-#: * ``at``, the head pivot, between the ears and hidden; the knuckles ``lhd``/``rhd``, under the fingers of a
-#:   fist; the toe tips ``lf``/``rf``, toe or shoe (the CMU toe ends are 0.88 of the model's foot).
-SITE_DEFINITION_SD: dict[str, float] = {"sp": 0.045, "wt": 0.03, "at": 0.02, "lhd": 0.02, "rhd": 0.02,
-                                        "lf": 0.02, "rf": 0.02}
+#:
+#: The waist, the head pivot, the knuckles and the toe tips are vague too, and weighing them down helped the bench
+#: with every site clicked (docs/solver.md), but the warm re-solves then lost their footing: with the waist and
+#: head pivot a 5 px wrist drag changed the clavicle's length by 6 % (the rig jumped on release); with the knuckles
+#: and toes a warm flip of both forearms left one in the image plane.  Left at 0 until the warm re-solve holds
+#: the lengths the artist did not touch.
+SITE_DEFINITION_SD: dict[str, float] = {"sp": 0.045}
 
 for _s in SITES:
     if _s not in SITE_DEFINITIONS and _s[0] == "r":
