@@ -162,10 +162,6 @@ class Clip:
         sites = {}
         for site, j in SITE_MAPS[family].items():
             sites[site] = np.mean([P[:, b.index(x)] for x in j], axis=0) if isinstance(j, tuple) else P[:, b.index(j)]
-        axes = {}
-        for site, (_, ax) in AXIS_SITES.get(family, {}).items():
-            v = P[:, b.index(ax[1])] - P[:, b.index(ax[0])] if isinstance(ax, tuple) else R[:, b.index(ax)][:, :, 1]
-            axes[site] = v / np.linalg.norm(v, axis=-1, keepdims=True)
         seg = lambda a, c: np.linalg.norm(sites[c] - sites[a], axis=-1)
         pv = 0.5 * (sites["lh"] + sites["rh"])
         legs = 0.5 * (seg("la", "lk") + seg("ra", "rk") + seg("lk", "lh") + seg("rk", "rh"))
@@ -175,8 +171,10 @@ class Clip:
         # chain + f_hd * stature = (1 - ankle height) * stature
         f_hd = A.population_edge_length("ansur2", "at", "vx")
         self.stature_m = float(chain / (1.0 - ANKLE_HEIGHT_FRACTION - f_hd))
-        for site, (start, _) in AXIS_SITES.get(family, {}).items():
-            sites[site] = sites[start] + A.population_edge_length("ansur2", start, site) * self.stature_m * axes[site]
+        for site, (start, ax) in AXIS_SITES.get(family, {}).items():
+            v = P[:, b.index(ax[1])] - P[:, b.index(ax[0])] if isinstance(ax, tuple) else R[:, b.index(ax)][:, :, 1]
+            v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+            sites[site] = sites[start] + A.population_edge_length("ansur2", start, site) * self.stature_m * v
         self.site_names = [s for s in sk.SITES if s in sites]
         self.sites = np.stack([sites[s] for s in self.site_names], axis=1)   # (n_frames, n_sites, 3)
         self.own_skeleton = family in OWN_SKELETON

@@ -224,11 +224,8 @@ def test_a_neck_clicked_off_the_model_yields_to_the_joints(monkeypatch):
     """The neck base clicked 3 % of stature above where the model puts it (where LSP annotators click it, above
     the shoulder line): with its definition SD the fit leaves more of that gap at the neck than when the neck
     counts as a joint centre, on every seed (the joints' own gaps depend on each seed's local minimum)."""
-    import sys
     from anthropose_addon.estimator import estimate
     from anthropose_addon.estimator.camera import ScaledOrthographic
-    from conftest import REPO
-    sys.path.insert(0, str(REPO / "tests"))
     from test_estimator import synthetic
 
     def neck_gap(seed):

@@ -165,8 +165,8 @@ class ImageBlock:
         self.obs = prob.obs if site_mask is None else prob.obs[site_mask]
         self.uv = prob.uv if site_mask is None else prob.uv[site_mask]
         self.robust_px = prob.robust_px
-        w = prob.site_weight
-        self.weight = None if w is None else np.asarray(w, float) if site_mask is None else np.asarray(w, float)[site_mask]
+        w = None if prob.site_weight is None else np.asarray(prob.site_weight, float)
+        self.weight = w if w is None or site_mask is None else w[site_mask]
         self.size = 2 * len(self.obs)
         self.sites = self.obs
 
