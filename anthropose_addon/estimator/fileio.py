@@ -194,6 +194,11 @@ def read_json(path, max_bytes: int = MAX_JSON_BYTES):
 # --- strict JSON out -------------------------------------------------------------
 def first_non_finite(obj, path: str = "$"):
     """JSON path of the first NaN/infinite float in ``obj`` (dicts, lists, tuples), or None."""
+    try:  # the common case, everything finite, at the C encoder's speed (the walk below took 1-2 ms a drag)
+        json.dumps(obj, allow_nan=False)
+        return None
+    except (TypeError, ValueError):
+        pass
     stack = [(obj, path)]
     while stack:
         o, p = stack.pop()

@@ -45,9 +45,10 @@ class Rows:
     """One block's rows for a batch.
 
     ``r`` (B, k) are the value rows (their squares sum to the block's cost).  For the normal equations
-    either ``J`` (B, k, p) over the free parameters, or ``diag = (slice of the parameter vector, d (B, k))``
-    for rows that each touch the one parameter they are named after.  ``r_normal`` are the rows the
-    Gauss-Newton model pairs with ``J`` (the IRLS rows of a robust loss; default ``r``).
+    either ``J`` (B, k', p) over the free parameters, or ``diag = (slice of the parameter vector, d (B, k'))``
+    for rows that each touch the one parameter they are named after.  ``r_normal`` (B, k') are the rows the
+    Gauss-Newton model pairs with ``J`` or ``diag`` (the IRLS rows of a robust loss; default ``r``, k' = k); rows
+    of ``r`` past the first k' have a zero Jacobian.
     """
 
     r: np.ndarray
@@ -260,7 +261,7 @@ class DepthOrderBlock(_PairDepthBlock):
         sg = self.sign[ev.lanes] if self.per_lane else self.sign[None]
         w = self.weight
         val = sg * self.depth(ev) - self.margin
-        active = val < 0
+        active = val <= 0
         return np.where(active, w * ev.s[:, None] * val, 0.0), active * w * sg
 
 
@@ -277,6 +278,13 @@ class LeastDepthBlock(_PairDepthBlock):
         return r, np.broadcast_to(self.weights[None], (ev.B, self.size))
 
 
+def _on_or_past(x, lo, hi):
+    """A hinge's Jacobian mask: on its bound counts as active.  A value clipped onto a bound (the angles after
+    each solve) otherwise has a zero row, the Gauss-Newton step walks through the wall, and LM rejects steps
+    until the damping is large (six rejections in a row on a warm drag)."""
+    return (x <= lo) | (x >= hi)
+
+
 class LimitsBlock:
     """Joint limits (§4.3, constraint class 1): a hinge per angle, zero inside [lower, upper]."""
 
@@ -289,7 +297,8 @@ class LimitsBlock:
     def rows(self, ev):
         th = ev.theta
         viol = th - np.clip(th, self.limits[:, 0], self.limits[:, 1])
-        return Rows(self.weight * viol, diag=(LAYOUT.theta, self.weight * (viol != 0)))
+        return Rows(self.weight * viol, diag=(LAYOUT.theta, self.weight * _on_or_past(th, self.limits[:, 0],
+                                                                                      self.limits[:, 1])))
 
 
 class LengthBoundsBlock:
@@ -304,7 +313,8 @@ class LengthBoundsBlock:
     def rows(self, ev):
         logL = self.log_type0[None, :] + ev.u
         viol = logL - np.clip(logL, self.bounds[:, 0], self.bounds[:, 1])
-        return Rows(self.weight * viol, diag=(LAYOUT.lengths, self.weight * (viol != 0)))
+        return Rows(self.weight * viol, diag=(LAYOUT.lengths, self.weight * _on_or_past(logL, self.bounds[:, 0],
+                                                                                         self.bounds[:, 1])))
 
 
 class PosePriorBlock:
@@ -315,20 +325,25 @@ class PosePriorBlock:
     sites = ()
 
     def __init__(self, prior, fit):
-        self.prior, self.fit, self.size = prior, fit, N_DOF
+        self.prior, self.fit, self.size = prior, fit, N_DOF + 1
+        self.c_min = float(prior.const.min())
 
     def rows(self, ev):
-        r_p, J_p, _ = self.prior.residuals(ev.theta)
-        r = self.fit * r_p
+        r_p, J_p, const = self.prior.residuals(ev.theta)
+        r_p = self.fit * r_p
+        # the last row, fit sqrt(2 (c_k - c_min)), makes the squares sum to fit^2 2 (nll_k - c_min), continuous
+        # where the best component changes (without it the cost jumps there and LM rejects the steps across);
+        # its Jacobian is zero, so the Gauss-Newton model pairs only the first N_DOF rows (r_normal)
+        r = np.concatenate([r_p, self.fit * np.sqrt(2.0 * (const - self.c_min))[:, None]], axis=1)
         if not ev.jac:
             return Rows(r)
         if self.prior.diagonal:
-            return Rows(r, diag=(LAYOUT.theta, self.fit * np.einsum("bii->bi", J_p)))
+            return Rows(r, diag=(LAYOUT.theta, self.fit * np.einsum("bii->bi", J_p)), r_normal=r_p)
         J = np.zeros((ev.B, N_DOF, ev.nf))
         ct = ev.col[LAYOUT.theta]
         m = ct >= 0
         J[:, :, ct[m]] = self.fit * J_p[:, :, m]
-        return Rows(r, J)
+        return Rows(r, J, r_normal=r_p)
 
 
 class AnglePriorBlock:
@@ -392,7 +407,7 @@ class RatioBlock:
         T = KIN.type_matrix.T                                           # (22, 13)
         dn = ((L[:, None, :] * self.num[None]) / Ln[..., None]) @ T
         dd = ((L[:, None, :] * self.den[None]) / Ld[..., None]) @ T
-        Ju = (self.weight * (v != 0))[..., None] * (dn - dd)
+        Ju = (self.weight * _on_or_past(lr, self.lo, self.hi))[..., None] * (dn - dd)
         return Rows(r, ev.length_rows(Ju))
 
 
@@ -529,8 +544,9 @@ class Objective:
             c = ev.col[sl]
             m = c >= 0
             if m.any():
+                rn = rw.r if rw.r_normal is None else rw.r_normal
                 hdiag[:, c[m]] += d[:, m] ** 2
-                gdiag[:, c[m]] += d[:, m] * rw.r[:, m]
+                gdiag[:, c[m]] += d[:, m] * rn[:, m]
         Jd = np.concatenate(dense_J, axis=1)
         rd = np.concatenate(dense_r, axis=1)
         Jt = Jd.transpose(0, 2, 1)
@@ -550,12 +566,14 @@ class Objective:
         ev, rows = self._evaluate(X, lanes, np.arange(LAYOUT.size))
         out = {}
         for blk, rw in zip(self.blocks, rows):
-            J = rw.J
+            # rows past the Gauss-Newton ones (r_normal) have a zero Jacobian
+            J = np.zeros((ev.B, blk.size, LAYOUT.size))
             if rw.diag is not None:
                 sl, d = rw.diag
-                J = np.zeros((ev.B, blk.size, LAYOUT.size))
                 idx = np.arange(LAYOUT.size)[sl]
-                J[:, np.arange(blk.size), idx] = d
+                J[:, np.arange(idx.size), idx] = d
+            else:
+                J[:, :rw.J.shape[1]] = rw.J
             out[blk.name] = (rw.r, J)
         return out
 
