@@ -100,10 +100,11 @@ AXIS_SITES: dict[str, dict[str, tuple[str, str | tuple[str, str]]]] = {
 OWN_SKELETON = ("cmu_bvh_3dsmax",)
 
 
-def bench_clips(split_file: Path = SPLIT_FILE) -> dict[str, list[str]]:
-    """The ``bench`` side of the split: family folder -> clip names (the lists only; ``description`` etc. out)."""
-    bench = tomllib.loads(Path(split_file).read_text())["bench"]
-    return {k: list(v) for k, v in bench.items() if isinstance(v, list) and k in SITE_MAPS}
+def bench_clips(split_file: Path = SPLIT_FILE, side: str = "bench") -> dict[str, list[str]]:
+    """One side of the split (``bench``: held out; ``prior``: the priors' clips, for tuning): family folder ->
+    clip names (the lists only; ``description`` etc. out), families the bench can read only."""
+    clips = tomllib.loads(Path(split_file).read_text())[side]
+    return {k: list(v) for k, v in clips.items() if isinstance(v, list) and k in SITE_MAPS}
 
 
 def _subtree(bvh, root: str, inclusive: bool) -> list[int]:
@@ -188,7 +189,7 @@ class BenchLibrary:
 
     def __init__(self, cfg: dict):
         data = resolve(cfg["data_dir"])
-        split = bench_clips()
+        split = bench_clips(side=cfg["bench"]["split"])
         self.clips: list[Clip] = []
         for fam in cfg["bench"]["sources"]:
             folder = data / "mocap" / fam

@@ -254,6 +254,9 @@ SCHEMA: dict = {
         "person_px": (NUM, 400.0, _num(16.0, 10_000.0)),
         "click_sets": (list, ["lsp", "full"], _bench_click_sets),
         "marks": (list, [False, True], _marks),
+        # the side of evaluation/data/mocap_split.toml the clips come from: "bench" (held out from every prior,
+        # where accuracy is reported) or "prior" (the priors' own clips: tune constants there, not on the bench)
+        "split": (str, "bench", _choice("bench", "prior")),
     },
     "real2d": {
         "datasets": (list, ["lsp", "coco"], _datasets),
@@ -386,9 +389,9 @@ def missing_data(cfg: dict) -> list[str]:
     need = []
     if cfg["poses"]["kind"] == "mocap" and cfg["mode"] == "synthetic":
         need += [(d, _DATA_SOURCES["mocap"], True) for d in cfg["poses"]["mocap_dirs"]]
-    if cfg["mode"] == "bench":  # the clips on the bench side of evaluation/data/mocap_split.toml
+    if cfg["mode"] == "bench":  # the clips on the config's side of evaluation/data/mocap_split.toml
         from .bench import bench_clips
-        clips = bench_clips()
+        clips = bench_clips(side=cfg["bench"]["split"])
         for fam in cfg["bench"]["sources"]:
             what = _DATA_SOURCES.get(f"mocap/{fam}", _DATA_SOURCES["mocap"])
             if not (data / "mocap" / fam).is_dir():

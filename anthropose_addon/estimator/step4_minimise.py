@@ -26,13 +26,23 @@ from .layout import FIRST_OF_TYPE, LAYOUT
 from .objective import Objective
 from .priors import load_pose_prior
 from .problem import Problem, pose
-from .step3_initial_poses import CHAIN_DOFS, POSE_PRIOR_WEIGHT, limb_options, make_edges, start_vector
+from .step3_initial_poses import CHAIN_DOFS, limb_options, make_edges, start_vector
 
 __all__ = ["Hypothesis", "refine", "describe", "distinct", "mbr_first", "rebranch", "warm_solve", "warm_vector",
            "flip_edges", "pose_naturalness"]
 
-#: Weight of the Step-3 plausibility score when ranking refined hypotheses.
-RANK_SCORE_WEIGHT = 0.25
+#: The rank key's weights (:attr:`Hypothesis.rank_key`), fitted by grid search on captured hypotheses
+#: (render_configs/bench.toml, 100 cases x 4 groups; the MBR temperature with them), checked by 2-fold
+#: cross-validation over the bench's clips and on the tuning bench's other clips (render_configs/bench-tuning.toml):
+#: docs/solver.md ("the ranking").  The Step-3 plausibility score then had no weight left: 0.
+RANK_SCORE_WEIGHT = 0.0
+#: Rank-key units (px^2) per unit of ``naturalness``, twice the pose prior's negative log-density (2 before: Step 3's
+#: POSE_PRIOR_WEIGHT, which still weighs the limb options).
+RANK_PRIOR_WEIGHT = 16.0
+#: Rank-key units per stature of depth extent, the sum of |dz| over the segments whose two ends are clicked: the
+#: least depth the clicks allow (Taylor's minimum scale) as a ranking term, so depth invented to absorb a length
+#: mismatch costs the hypothesis that invents it.
+RANK_DEPTH_WEIGHT = 1000.0
 #: Pixels per standard deviation of the pose prior inside Step 4 (a weak pull; see refine()).
 POSE_PRIOR_FIT = 0.5
 RANK_BY_COST = True
@@ -76,13 +86,15 @@ class Hypothesis:
 
     n_obs: int = 0
     naturalness: float = 0.0     # squared distance of the angles from real movement (pose prior)
+    depth_extent: float = 0.0    # sum of |dz| over the segments whose two ends are clicked, statures
 
     @property
     def rank_key(self):
         # The reprojection error, not the whole cost: the proportion prior would otherwise rank a
         # hypothesis by how average its lengths are rather than by how well its depth choices fit.
         fit = self.cost if RANK_BY_COST else self.n_obs * self.rms_px ** 2
-        return fit + RANK_SCORE_WEIGHT * self.plausibility + POSE_PRIOR_WEIGHT * self.naturalness
+        return (fit + RANK_SCORE_WEIGHT * self.plausibility + RANK_PRIOR_WEIGHT * self.naturalness
+                + RANK_DEPTH_WEIGHT * self.depth_extent)
 
     @property
     def scale(self):
@@ -159,14 +171,25 @@ def describe(prob: Problem, X, R_ref, cost, score=None):
     """Turn refined parameter vectors ``X`` (B, size) into :class:`Hypothesis` objects."""
     L, P, R, R0 = pose(prob, X, R_ref)
     s = LAYOUT.scale(X)
+    ends = _clicked_segment_ends(prob)
+    extent = (np.abs(P[:, ends[1], 2] - P[:, ends[0], 2]).sum(axis=1)
+              / np.array([sk.model_stature(l) for l in L]))
     out = []
     for b in range(X.shape[0]):
         pred = ScaledOrthographic(s[b], X[b, LAYOUT.translation]).project(P[b, prob.obs])
         rms = float(np.sqrt(np.mean(np.sum((pred - prob.uv) ** 2, axis=1))))
         out.append(Hypothesis(X[b].copy(), R_ref[b].copy(), float(cost[b]), L[b].copy(), P[b].copy(),
                               R[b].copy(), R0[b].copy(), rms, 0.0 if score is None else float(score[b]),
-                              len(prob.obs), pose_naturalness(X[b, LAYOUT.theta])))
+                              len(prob.obs), pose_naturalness(X[b, LAYOUT.theta]), float(extent[b])))
     return out
+
+
+def _clicked_segment_ends(prob: Problem):
+    """Proximal and distal site indices of the segments whose two (distinct) end sites are clicked."""
+    obs = set(int(i) for i in prob.obs)
+    k = [i for i in range(len(sk.SEGMENTS)) if KIN.proximal[i] != KIN.distal[i]
+         and int(KIN.proximal[i]) in obs and int(KIN.distal[i]) in obs]
+    return KIN.proximal[k], KIN.distal[k]
 
 
 def pose_naturalness(theta):
@@ -184,7 +207,10 @@ def distinct(hyps, max_hypotheses, sites=None):
     """
     hyps = sorted(hyps, key=lambda h: h.rank_key)
     if MBR_POOL > 1 and len(hyps) > 1:
-        first = mbr_first(hyps[:MBR_POOL], sites)
+        # the first lands on the clicks: within FIT_GATE_PX of the best-fitting hypothesis
+        fit = min(h.rms_px for h in hyps) + FIT_GATE_PX
+        pool = [k for k, h in enumerate(hyps) if h.rms_px <= fit][:MBR_POOL]
+        first = pool[mbr_first([hyps[k] for k in pool], sites)]
         hyps = [hyps[first]] + hyps[:first] + hyps[first + 1:]
     kept = []
     for h in hyps:
@@ -197,13 +223,13 @@ def distinct(hyps, max_hypotheses, sites=None):
 
 #: The first hypothesis is the minimum-Bayes-risk choice among this many best by rank key (1: the best key).
 MBR_POOL = 12
-#: Rank-key units per e-fold of a hypothesis' weight in that choice.  Bench (render_configs/bench.toml, 100 cases
-#: per group; captured hypotheses re-chosen offline, which reproduces a bench run exactly), top-1 3D % / worse
-#: than flat, best key -> MBR: full clicks 4.50 -> 4.21 % / 22 -> 20 % (no marks), 4.35 -> 4.28 % / 24 -> 23 %
-#: (marks); LSP clicks 3.42 -> 3.40 % / 11 -> 11 %, 3.29 -> 3.23 % / 10 -> 11 %.  Flatter weights help the bench a
-#: little more (100: full 4.12 / 4.18 %) but cost the synthetic eval (150 trials, top-1 PA-MPJPE 5.16 -> 5.45 %,
-#: ratio 3.45 -> 4.12 %; at 30: 5.03 %, 3.50 %): its poses are well modelled and its best key is usually right.
-MBR_TEMPERATURE = 30.0
+#: ... among those whose reprojection RMS is within this many pixels of the best-fitting hypothesis.  With the
+#: fitted rank key alone a pose the prior liked could come first 40 px off exact synthetic clicks; on the bench
+#: (captured hypotheses re-chosen offline) the gate at 2 px changed top-1 by -0.1..+0.1 points.
+FIT_GATE_PX = 2.0
+#: Rank-key units per e-fold of a hypothesis' weight in that choice, fitted with the rank key's weights (above;
+#: it was 30 with the hand-set key, 2 x the prior and a quarter of the Step-3 score).
+MBR_TEMPERATURE = 200.0
 
 
 def mbr_first(hyps, sites=None) -> int:
@@ -322,6 +348,8 @@ def flip_edges(prob: Problem, x, R, seg_ids):
         One ``(edges, targets, chain)`` per chain to re-fit; None when the start pose honours them all.
     """
     seg_ids = (seg_ids,) if isinstance(seg_ids, str) else tuple(seg_ids)
+    if not seg_ids and not prob.forced:  # a drag: nothing to flip
+        return None
     edges = make_edges(prob, math.exp(x[LAYOUT.log_scale]))
     P = pose(prob, x[None], R[None])[1][0]
     targets = np.zeros(len(edges))
