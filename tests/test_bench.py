@@ -50,6 +50,21 @@ def test_bench_reads_the_split_file_bench_side():
         assert not set(clips) & set(split["prior"].get(fam, []))
 
 
+def test_the_tuning_bench_reads_the_prior_side_only():
+    from evaluation.bench import SPLIT_FILE, bench_clips
+    import tomllib
+    split = tomllib.loads(SPLIT_FILE.read_text())
+    tuning = bench_clips(side="prior")
+    assert tuning["cmu_bvh_3dsmax"] == split["prior"]["cmu_bvh_3dsmax"]
+    for fam, clips in tuning.items():  # never a held-out clip
+        assert not set(clips) & set(split["bench"].get(fam, []))
+    cfg = load_config(REPO / "render_configs" / "bench-tuning.toml", check_data=False)
+    assert cfg["bench"]["split"] == "prior"
+    assert load_config(REPO / "render_configs" / "bench.toml", check_data=False)["bench"]["split"] == "bench"
+    with pytest.raises(ConfigError, match="split"):
+        validate({"mode": "bench", "trials": 4, "bench": {"split": "train"}}, check_data=False)
+
+
 # --- anchors ------------------------------------------------------------------------------------------------------
 def test_flat_anchor_has_zero_depth_and_reprojects_onto_the_clicks():
     T, names, cam = _truth_and_clicks()

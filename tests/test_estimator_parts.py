@@ -211,6 +211,27 @@ def test_mbr_first_prefers_the_pose_the_near_ties_agree_on():
     assert s4.mbr_first(hyps, clicked) == 0
 
 
+def test_the_first_hypothesis_lands_on_the_clicks():
+    """The MBR choice is made among hypotheses within FIT_GATE_PX of the best fit: a pose the other
+    hypotheses agree on, but 10 px off the clicks, is not returned first."""
+    from types import SimpleNamespace
+    from anthropose_addon.estimator import step4_minimise as s4
+    L = np.full(len(sk.SEGMENT_NAMES), 100.0)
+    st = sk.model_stature(L)
+    base = sk.rest_sites(L)
+    def hyp(key, dz, rms):
+        P = np.array(base, float)
+        P[sk.site_index("lw"), 2] += dz * st
+        return SimpleNamespace(rank_key=key, sites=P, lengths=L, rms_px=rms)
+    # the best key and its twin agree on a flat wrist, but both miss the clicks by 10 px; the outlier fits
+    hyps = [hyp(10.0, 0.0, 10.0), hyp(11.0, 0.0, 10.0), hyp(12.0, 0.3, 0.5)]
+    assert s4.distinct(hyps, 3)[0] is hyps[2]
+    # within the gate the near-ties' agreement wins again
+    for h in hyps[:2]:
+        h.rms_px = 0.5 + s4.FIT_GATE_PX / 2
+    assert s4.distinct(hyps, 3)[0] is hyps[0]
+
+
 def test_definition_weights_ease_the_neck_only():
     from anthropose_addon.estimator.objective import definition_weights
     w = definition_weights(["sp", "ls", "lw", "vx"], 0.015)
