@@ -245,7 +245,10 @@ def make_case(cfg: dict, i: int, lib: BenchLibrary) -> dict:
     s = float(cfg["bench"]["person_px"])
     Wd, Hd = cc["image"]
     cam = S.centre_camera(P, (Wd, Hd), s)
-    uv = cam.project(P)
+    D = float(cc["distance_statures"])
+    # a pinhole camera D statures away (z toward it) magnifies each site by D / (D - z); the orthographic
+    # scale s is the magnification at the person's centre
+    uv = cam.project(P if D <= 0 else np.column_stack([P[:, :2] * (D / (D - P[:, 2]))[:, None], P[:, 2]]))
     tx, ty = (float(v) for v in cam.translation)
     noise_px = float(oc["noise_px"] if not isinstance(oc["noise_px"], list) else oc["noise_px"][c % len(oc["noise_px"])])
     noise = noise_px * rng.standard_normal(uv.shape)   # one draw per site: the groups share it
@@ -256,11 +259,13 @@ def make_case(cfg: dict, i: int, lib: BenchLibrary) -> dict:
         if marks else []
     obs = {"format": "anthropose.observation/1", "image": {"width": Wd, "height": Hd}, "landmarks": clicks,
            "parallel": par, "population": cfg["population"]}
+    if D > 0 and cc["give_focal"]:
+        obs["image"]["focal_px"] = s * D     # s pixels per stature at the centre, D statures away
     return {"index": i, "case": c, "group": group_name(cset, marks), "click_set": cset, "marks": marks,
             "noise_px": noise_px, "source": clip.family, "clip": clip.name, "frame": int(clip.frames[k]),
             "stature_mm": 1000.0 * clip.stature_m, "truth_sites": truth, "own_skeleton": clip.own_skeleton,
             "camera": {"scale": s, "translation": [tx, ty], "rotation": R.tolist(),
-                       "azimuth_deg": az, "elevation_deg": el, "roll_deg": ro},
+                       "azimuth_deg": az, "elevation_deg": el, "roll_deg": ro, "distance_statures": D},
             "uv_true": uv_true, "hidden": [], "observation": obs}
 
 

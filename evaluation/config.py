@@ -215,6 +215,11 @@ SCHEMA: dict = {
         "roll_deg": (list, [-5.0, 5.0], _range(-180, 180)),
         "image": (list, [640, 480], _pair_pos),
         "margin_px": (NUM, 32.0, _num(0.0, 10_000.0)),
+        # bench mode: a pinhole camera this many statures from the person's centre instead of the scaled
+        # orthographic one (0: orthographic), as real photos and the CMU Panoptic dome are taken
+        "distance_statures": (NUM, 0.0, _num(0.0, 1000.0)),
+        # ... and the observation gives that camera's focal length (image.focal_px), as a photo's EXIF does
+        "give_focal": (bool, False, None),
     },
     "observation": {
         "noise_px": ((int, float, list), 1.0, _noise),
@@ -352,6 +357,11 @@ def validate(raw: dict, name: str = "config", check_data: bool = True) -> dict:
                 raise ConfigError(f"'observation.{k}' cannot contain {s!r}")
     if cfg["poses"]["split"] and cfg["poses"]["clips"]:
         raise ConfigError("give 'poses.clips' or 'poses.split', not both")
+    if cfg["camera"]["distance_statures"] and cfg["mode"] != "bench":
+        raise ConfigError("'camera.distance_statures' (a perspective camera) is read in bench mode only")
+    if 0 < cfg["camera"]["distance_statures"] < 1.0:
+        raise ConfigError(f"'camera.distance_statures' ({cfg['camera']['distance_statures']}) must be 0 "
+                          "(orthographic) or at least 1: the camera must be in front of the whole person")
     if cfg["mode"] == "bench":
         if cfg["render"]["images"]:
             raise ConfigError("'render.images' must be 0 in bench mode (the truth is a real skeleton, not our rig)")

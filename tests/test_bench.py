@@ -286,3 +286,27 @@ def test_bench_without_the_data_says_what_is_missing(tmp_path):
     assert main(["check", str(toml)]) == 2  # a message naming the missing clips, no traceback
     assert main(["run", str(toml), "--out", str(tmp_path / "out")]) == 2
     assert not (tmp_path / "out" / "trials.jsonl").exists()
+
+
+def test_the_pinhole_bench_config_and_its_errors():
+    cfg = load_config(REPO / "render_configs" / "bench-pinhole.toml", check_data=False)
+    assert cfg["camera"]["distance_statures"] == 1.7 and cfg["camera"]["give_focal"]
+    with pytest.raises(ConfigError, match="at least 1"):
+        validate({"mode": "bench", "trials": 4, "camera": {"distance_statures": 0.5}}, check_data=False)
+    with pytest.raises(ConfigError, match="bench mode only"):
+        validate({"trials": 4, "camera": {"distance_statures": 2.0}}, check_data=False)
+
+
+def test_a_pinhole_bench_case_carries_perspective_and_its_focal(shared_dir):
+    from evaluation.bench import make_case
+    from evaluation.trial import Context
+    cfg = load_config(REPO / "render_configs" / "bench-pinhole.toml")
+    ortho = dict(cfg, camera=dict(cfg["camera"], distance_statures=0.0))
+    t, o = make_case(cfg, 1, Context(cfg).bench), make_case(ortho, 1, Context(ortho).bench)
+    assert t["observation"]["image"]["focal_px"] == pytest.approx(cfg["bench"]["person_px"] * 1.7)
+    assert "focal_px" not in o["observation"]["image"]
+    # the same truth, seen nearer: a site toward the camera lies farther from the centre in the image
+    T, c = t["truth_sites"], np.asarray(t["camera"]["translation"])
+    near = max(t["uv_true"], key=lambda s: T[s][2])
+    assert T[near][2] > 0.05
+    assert np.linalg.norm(np.asarray(t["uv_true"][near]) - c) > np.linalg.norm(np.asarray(o["uv_true"][near]) - c)

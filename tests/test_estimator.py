@@ -5,6 +5,7 @@ subjects in seeded random poses within the joint limits.
 """
 
 import json
+import copy
 import math
 import subprocess
 import sys
@@ -443,3 +444,30 @@ def test_pose_prior_ranks_natural_poses_first():
     mu = pp.means[np.argmax(pp.weights)]
     assert np.all(mu >= LIM.lower - 1e-6) and np.all(mu <= LIM.upper + 1e-6)
     assert s4.pose_naturalness(mu) < s4.pose_naturalness(LIM.upper)
+
+
+def test_a_photo_with_its_focal_length_is_fitted_as_a_pinhole_camera():
+    """Clicks of a pinhole camera 1.5 statures away: told the focal length, the estimate reprojects them
+    through that camera and lands closer to the truth than the orthographic fit of the same clicks."""
+    from anthropose_addon.estimator.camera import ScaledOrthographic
+    gains, rms = [], []
+    for seed in range(5):
+        obs, L, th, P, R, q = synthetic(300 + seed)
+        f = 1.5 * 500.0                                     # synthetic()'s 500 px per stature, 1.5 statures away
+        cam = ScaledOrthographic(500.0, (500.0, 500.0), f)
+        uv = cam.project(P - P[sk.site_index("wt")])
+        obs["landmarks"] = {s: (uv[sk.site_index(s)] + P[sk.site_index("wt"), :2] * [500.0, -500.0]).tolist()
+                            for s in obs["landmarks"]}
+        errs = []
+        for focal in (None, f):
+            o = copy.deepcopy(obs)
+            if focal:
+                o["image"]["focal_px"] = focal
+            est = estimate(o)
+            errs.append(_errors(est, L, th, P)[0, 0])
+            if focal:
+                assert est["hypotheses"][0]["camera"]["focal_px"] == f
+                rms.append(est["hypotheses"][0]["rms_px"])
+        gains.append(errs[0] - errs[1])
+    assert np.median(rms) < 1.0            # the pinhole camera reproduces its own clicks
+    assert np.median(gains) > 0            # and the pose is nearer the truth than the orthographic fit's

@@ -1,6 +1,8 @@
 """The estimator's parts on their own: the parameter layout, the objective's blocks, the batched LM and the
 skeleton tables the steps derive."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -99,6 +101,24 @@ def test_every_block_jacobian_matches_finite_differences():
         assert np.allclose(H[0], Jall.T @ Jall) and np.allclose(g[0], Jall.T @ r_all[0])
     assert seen >= {"image", "gauge", "depth", "forced", "limits", "length_bounds", "pose_prior", "angle_prior", "ratios",
                     "signs", "least_depth", "proportions"}
+
+
+def test_the_pinhole_image_block_matches_finite_differences():
+    """With a focal length (a near camera: 1.5 statures at this scale) the image rows see depth."""
+    rng = np.random.default_rng(8)
+    prob, th, R = _problem(rng, focal_px=1.5 * 480.0)
+    X = _start(prob, th, rng)
+    obj = Objective(prob, R[None])
+    r, J = obj.jacobians(X)["image"]
+    eps = 1e-6
+    Jfd = np.stack([(obj.residuals(X + eps * np.eye(LAYOUT.size)[p])[0, obj.offsets["image"]]
+                     - obj.residuals(X - eps * np.eye(LAYOUT.size)[p])[0, obj.offsets["image"]]) / (2 * eps)
+                    for p in range(LAYOUT.size)], axis=1)
+    assert np.allclose(J[0], Jfd, atol=1e-4 * max(1.0, np.abs(Jfd).max()), rtol=1e-4)
+    # the same pose seen orthographically projects differently: depth moves the sites
+    ortho = Objective(dataclasses.replace(prob, focal_px=np.inf), R[None])
+    sl = obj.offsets["image"]
+    assert np.abs(ortho.residuals(X)[0, sl] - obj.residuals(X)[0, sl]).max() > 1.0
 
 
 def test_robust_image_gradient_is_exact():

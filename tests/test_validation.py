@@ -49,6 +49,9 @@ def assert_strict_finite(est):
     (obs(image={"width": 0, "height": 10}), "image size must be"),
     (obs(image={"width": 640.5, "height": 480}), "whole pixels"),
     (obs(image={"width": 640, "height": 480, "depth": 3}), "unknown key"),
+    (obs(image={"width": 640, "height": 480, "focal_px": 0}), "focal length in pixels"),
+    (obs(image={"width": 640, "height": 480, "focal_px": "50mm"}), "must be a number"),
+    (obs(image={"width": 640, "height": 480, "focal_px": float("nan")}), "not a finite"),
     (obs(image=[640, 480]), "'image' must be"),
     (obs(parallel="LUA"), "'parallel' must be a list"),
     (obs(parallel=[["LUA"]]), "unknown segment"),
@@ -350,3 +353,11 @@ def test_harness_cli_checks_out_before_the_work(tmp_path):
         r = subprocess.run([sys.executable, "-m", "evaluation", "run", str(p), "--out", str(out)],
                            capture_output=True, text=True, cwd=REPO, timeout=120)
         assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_focal_length_is_read_kept_and_written_back():
+    from anthropose_addon.estimator.formats import observation_to_dict, parse_observation
+    o = parse_observation(obs(image={"width": 640, "height": 480, "focal_px": 900}))
+    assert o.focal_px == 900.0
+    assert observation_to_dict(o)["image"] == {"width": 640, "height": 480, "focal_px": 900.0}
+    assert parse_observation(obs(image={"width": 640, "height": 480})).focal_px is None

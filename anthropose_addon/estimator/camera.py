@@ -10,10 +10,20 @@ Convention
 
     (Proposition 3.1 of the paper: a segment parallel to the image plane has
     image length ``s L``).  Depth ``z`` is invisible to the camera.
+
+    Beyond the paper, when the photo's focal length ``f`` (pixels) is known, the
+    same class is the pinhole camera this one approximates: a site ``z`` nearer
+    than the body's centre is magnified by ``m = 1 / (1 - s z / f)``,
+
+    .. math::  u = t_x + s\\,m\\,x, \\qquad v = t_y - s\\,m\\,y
+
+    (``s = f / Z_0`` for a centre ``Z_0`` from the camera; ``f = inf`` is the
+    scaled orthographic camera).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,10 +41,14 @@ class ScaledOrthographic:
         Pixels per model unit ``s`` (one per camera of a batch).
     translation : array_like, shape (2,) or (B, 2)
         Pixel ``(tx, ty)`` of the camera-frame origin.
+    focal_px : float, optional
+        The photo's focal length in pixels, when known: the pinhole camera (perspective magnification
+        ``m = 1 / (1 - s z / f)``).  Default ``inf``: scaled orthographic.
     """
 
     scale: np.ndarray
     translation: np.ndarray
+    focal_px: float = math.inf
 
     def __post_init__(self):
         object.__setattr__(self, "scale", np.asarray(self.scale, float))
@@ -42,8 +56,21 @@ class ScaledOrthographic:
 
     @classmethod
     def from_dict(cls, camera: dict) -> "ScaledOrthographic":
-        """The camera of an ``anthropose.estimate/1`` hypothesis (its ``"camera"``: scale, translation)."""
-        return cls(float(camera["scale"]), camera["translation"])
+        """The camera of an ``anthropose.estimate/1`` hypothesis (its ``"camera"``: scale, translation, and
+        ``focal_px`` when the observation gave one)."""
+        return cls(float(camera["scale"]), camera["translation"], float(camera.get("focal_px") or math.inf))
+
+    @property
+    def perspective(self) -> bool:
+        return math.isfinite(self.focal_px)
+
+    def magnification(self, P):
+        """``m = 1 / (1 - s z / f)`` per point (..., n) of ``P`` (..., n, 3); 1 for the orthographic camera."""
+        P = np.asarray(P, float)
+        if not self.perspective:
+            return np.ones(P.shape[:-1])
+        s, _ = self._st(P.ndim)
+        return 1.0 / (1.0 - s * P[..., 2] / self.focal_px)
 
     def _st(self, ndim):
         """Scale and translation shaped to broadcast against points of ``ndim`` dimensions (..., n, k)."""
@@ -66,6 +93,8 @@ class ScaledOrthographic:
         P = np.asarray(P, float)
         s, t = self._st(P.ndim)
         s = s[..., None]
+        if self.perspective:
+            s = s * self.magnification(P)[..., None]
         return t + s * (P[..., :2] * np.array([1.0, -1.0]))
 
     def unproject(self, uv, z=None):
@@ -84,14 +113,34 @@ class ScaledOrthographic:
         s, t = self._st(uv.ndim)
         xy = (uv - t) / s[..., None] * np.array([1.0, -1.0])
         if z is None:
-            return xy
-        return np.concatenate([xy, np.broadcast_to(np.asarray(z, float), xy.shape[:-1])[..., None]], axis=-1)
+            return xy       # (with a focal length: at the centre's depth, z = 0)
+        z = np.broadcast_to(np.asarray(z, float), xy.shape[:-1])
+        if self.perspective:
+            xy = xy * (1.0 - s * z / self.focal_px)[..., None]
+        return np.concatenate([xy, z[..., None]], axis=-1)
 
     def scale_jacobian(self, P):
-        """d uv / d log s at ``P`` (..., n, 3): ``s (x, -y)``."""
+        """d uv / d log s at ``P`` (..., n, 3): ``s m^2 (x, -y)`` (``s (x, -y)`` orthographic)."""
         P = np.asarray(P, float)
         s, _ = self._st(P.ndim)
-        return s[..., None] * (P[..., :2] * np.array([1.0, -1.0]))
+        s = s[..., None] * self.magnification(P)[..., None] ** 2
+        return s * (P[..., :2] * np.array([1.0, -1.0]))
+
+    def point_jacobian(self, P):
+        """d uv / d P at ``P`` (..., n, 3), shape (..., n, 2, 3): rows ``s m (1, 0, m s x / f)`` and
+        ``-s m (0, 1, m s y / f)`` (the z column is 0 orthographic)."""
+        P = np.asarray(P, float)
+        s, _ = self._st(P.ndim)
+        m = self.magnification(P)
+        sm = s * m
+        J = np.zeros(P.shape[:-1] + (2, 3))
+        J[..., 0, 0] = sm
+        J[..., 1, 1] = -sm
+        if self.perspective:
+            k = sm * m * s / self.focal_px
+            J[..., 0, 2] = k * P[..., 0]
+            J[..., 1, 2] = -k * P[..., 1]
+        return J
 
     @classmethod
     def fit(cls, P, uv, weights=None):

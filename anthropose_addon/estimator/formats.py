@@ -50,6 +50,9 @@ class Observation:
         Forced depth sign per segment: +1 toward the camera, -1 away.
     warnings : list[str]
         Problems that do not stop the estimate (e.g. a landmark outside the image).
+    focal_px : float or None
+        The photo's focal length in pixels (``image.focal_px``): the estimate then uses the pinhole camera
+        instead of the scaled orthographic one (:class:`.camera.ScaledOrthographic`).
     """
 
     landmarks: dict[str, np.ndarray]
@@ -59,6 +62,7 @@ class Observation:
     depth: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     name: str | None = None
+    focal_px: float | None = None
 
     @property
     def sites(self) -> tuple[str, ...]:
@@ -126,15 +130,27 @@ def landmarks_outside(landmarks, image) -> list[str]:
 def _image_size(im) -> tuple[int, int]:
     if not isinstance(im, dict) or not {"width", "height"} <= set(im):
         raise ObservationError("'image' must be {\"width\": W, \"height\": H} in pixels, got " + _short(im))
-    extra = sorted(set(im) - {"width", "height"})
+    extra = sorted(set(im) - {"width", "height", "focal_px"})
     if extra:
-        raise ObservationError(f"unknown key(s) {extra[:5]} in 'image'; it holds only 'width' and 'height'")
+        raise ObservationError(f"unknown key(s) {extra[:5]} in 'image'; it holds 'width', 'height' and, "
+                               "optionally, 'focal_px'")
     w, h = _number(im["width"], "image width"), _number(im["height"], "image height")
     if not (1 <= w <= MAX_IMAGE_SIDE and 1 <= h <= MAX_IMAGE_SIDE):
         raise ObservationError(f"image size must be 1 to {MAX_IMAGE_SIDE} pixels a side, got {w:g} x {h:g}")
     if w != int(w) or h != int(h):
         raise ObservationError(f"image size must be whole pixels, got {w:g} x {h:g}")
     return int(w), int(h)
+
+
+def _focal_px(im) -> float | None:
+    """The photo's focal length in pixels (``image.focal_px``), or None."""
+    if not isinstance(im, dict) or im.get("focal_px") is None:
+        return None
+    f = _number(im["focal_px"], "image focal_px")
+    if not 1.0 <= f <= 1e6:
+        raise ObservationError(f"'image.focal_px' must be the focal length in pixels, 1 to 1e6, got {f:g} (from a "
+                               "lens: focal_mm / sensor_width_mm x image width in pixels; leave it out if unknown)")
+    return float(f)
 
 
 def parallel_ends(seg: str) -> tuple[str, ...]:
@@ -284,9 +300,10 @@ def parse_observation(data) -> Observation:
     warnings: list[str] = []
 
     landmarks = _parse_landmarks(data.get("landmarks"), warnings)
-    image = None
+    image = focal = None
     if data.get("image") is not None:
         image = _image_size(data["image"])
+        focal = _focal_px(data["image"])
         warnings.extend(landmarks_outside(landmarks, image))
 
     parallel = _parse_parallel(data.get("parallel"), landmarks)
@@ -299,7 +316,7 @@ def parse_observation(data) -> Observation:
     depth = _parse_depth(data.get("depth"))
 
     return Observation(landmarks=landmarks, parallel=parallel, population=population,
-                       image=image, depth=depth, warnings=warnings, name=name)
+                       image=image, depth=depth, warnings=warnings, name=name, focal_px=focal)
 
 
 def observation_to_dict(obs: Observation) -> dict:
@@ -309,6 +326,8 @@ def observation_to_dict(obs: Observation) -> dict:
            "parallel": list(obs.parallel), "population": obs.population}
     if obs.image:
         out["image"] = {"width": obs.image[0], "height": obs.image[1]}
+        if obs.focal_px is not None:
+            out["image"]["focal_px"] = float(obs.focal_px)
     if obs.depth:
         out["depth"] = {k: ("toward" if v > 0 else "away") for k, v in obs.depth.items()}
     if obs.name:

@@ -122,6 +122,10 @@ class Evaluation:
         """d(coordinate ``comp`` of ``sites``)/d(free pose parameters), shape (B, len(sites), |free pose|)."""
         return np.moveaxis(self._G[:, :, self._pos[sites], comp], 1, 2)
 
+    def pose_jacobian_xyz(self, sites):
+        """d(x, y, z of ``sites``)/d(free pose parameters), shape (B, |free pose|, len(sites), 3)."""
+        return self._G[:, :, self._pos[sites], :]
+
     def pose_jacobian_xy(self, sites):
         """d(x, y of ``sites``)/d(free pose parameters), shape (B, len(sites), 2, |free pose|)."""
         return self._G[:, :, self._pos[sites], :2].transpose(0, 2, 3, 1)
@@ -170,10 +174,11 @@ class ImageBlock:
         self.weight = w if w is None or site_mask is None else w[site_mask]
         self.size = 2 * len(self.obs)
         self.sites = self.obs
+        self.focal_px = prob.focal_px
 
     def rows(self, ev: Evaluation) -> Rows:
         o, B = self.obs, ev.B
-        cam = ScaledOrthographic(ev.s, ev.X[:, LAYOUT.translation])
+        cam = ScaledOrthographic(ev.s, ev.X[:, LAYOUT.translation], self.focal_px)
         r_img = cam.project(ev.P[:, o]) - self.uv[None]                 # (B, n, 2)
         if self.weight is not None:
             r_img = r_img * self.weight[None, :, None]
@@ -194,8 +199,11 @@ class ImageBlock:
             J[:, :, 0, c[LAYOUT.tx]] = 1.0
         if c[LAYOUT.ty] >= 0:
             J[:, :, 1, c[LAYOUT.ty]] = 1.0
-        # the camera is linear: d(u, v) = s (dx, -dy)
-        J[:, :, :, ev.pose_cols] = (ev.s[:, None, None, None] * _FLIP_Y) * ev.pose_jacobian_xy(o)
+        if cam.perspective:   # d(u, v) = (d uv / d P) dP, depth included
+            J[:, :, :, ev.pose_cols] = np.einsum("bnkc,bqnc->bnkq", cam.point_jacobian(ev.P[:, o]),
+                                                 ev.pose_jacobian_xyz(o))
+        else:                 # the camera is linear: d(u, v) = s (dx, -dy)
+            J[:, :, :, ev.pose_cols] = (ev.s[:, None, None, None] * _FLIP_Y) * ev.pose_jacobian_xy(o)
         if self.weight is not None:
             J *= self.weight[None, :, None, None]
         if wg is None:

@@ -7,6 +7,7 @@ laid out as :data:`.layout.LAYOUT`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -74,6 +75,9 @@ class Problem:
     #: Per clicked site, the weight of its reprojection rows (None: all 1; see
     #: :func:`.objective.definition_weights`).
     site_weight: np.ndarray = None
+    #: The photo's focal length in pixels when the observation gives it (the pinhole camera of
+    #: :class:`.camera.ScaledOrthographic`); inf: scaled orthographic, the paper's camera.
+    focal_px: float = math.inf
 
     def __post_init__(self):
         self.obs = np.array([_SITE[s] for s in self.sites], dtype=int)

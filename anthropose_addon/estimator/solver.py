@@ -7,9 +7,15 @@ minimisation, the ranking and the warm re-solve) is :mod:`.step4_minimise`, over
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
+import numpy as np
+
 from . import step4_minimise as s4
+from .layout import LAYOUT
 from .problem import Problem
-from .step3_initial_poses import initial_poses, initial_scale, initial_translation
+from .step3_initial_poses import initial_poses, initial_scale, initial_translation, make_edges
 from .step4_minimise import Hypothesis, warm_solve
 
 __all__ = ["Problem", "Hypothesis", "solve", "warm_solve", "initial_scale"]
@@ -26,6 +32,8 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
     optimise : bool
         Run Step 4 (False: Taylor's baseline, the Step-3 candidates clipped onto the limits).
     """
+    if optimise and math.isfinite(prob.focal_px):
+        return _solve_pinhole(prob, s0, max_hypotheses, max_candidates, free_lengths, max_iter)
     t0 = initial_translation(prob)
     cand = initial_poses(prob, s0, t0, max_candidates=max(max_candidates, max_hypotheses))
     if optimise:
@@ -38,3 +46,20 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
         hyps += s4.rebranch(prob, min(hyps, key=lambda h: h.rank_key), s4.REBRANCH_CANDIDATES, max_iter=max_iter,
                             free_lengths=free_lengths)
     return s4.distinct(hyps, max_hypotheses, sites=prob.obs)
+
+
+def _solve_pinhole(prob: Problem, s0, max_hypotheses, max_candidates, free_lengths, max_iter):
+    """A photo with a known focal length: Steps 3-4 under the paper's scaled orthographic camera, then Step 4
+    again under the pinhole camera from each hypothesis (beyond the paper).
+
+    Step 3's closed-form depths are orthographic; solved cold under the pinhole camera, Step 4 could shrink
+    the scale and lean the body toward the lens (bench at 1.7 statures: 35-55 px RMS on a few percent of the
+    cases), while the refit from the orthographic answer lands on the clicks.
+    """
+    hyps = solve(dataclasses.replace(prob, focal_px=math.inf), s0, max_hypotheses=max_hypotheses,
+                 max_candidates=max_candidates, free_lengths=free_lengths, max_iter=max_iter)
+    X = np.stack([h.x for h in hyps])
+    R = np.stack([h.R_ref for h in hyps])
+    keep = [e for e in make_edges(prob, float(LAYOUT.scale(X[:1])[0])) if e.branch]
+    X, cost = s4._fit_and_polish(prob, X, R, keep, free_lengths, max_iter)
+    return s4.distinct(s4.describe(prob, X, R, cost), max_hypotheses, sites=prob.obs)
