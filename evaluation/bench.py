@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from anthropose_addon.estimator import skeleton as sk
+from anthropose_addon.estimator.camera import ScaledOrthographic
 
 from . import anchors as A
 from . import samplers as S
@@ -246,9 +247,9 @@ def make_case(cfg: dict, i: int, lib: BenchLibrary) -> dict:
     Wd, Hd = cc["image"]
     cam = S.centre_camera(P, (Wd, Hd), s)
     D = float(cc["distance_statures"])
-    # a pinhole camera D statures away (z toward it) magnifies each site by D / (D - z); the orthographic
-    # scale s is the magnification at the person's centre
-    uv = cam.project(P if D <= 0 else np.column_stack([P[:, :2] * (D / (D - P[:, 2]))[:, None], P[:, 2]]))
+    if D > 0:   # a pinhole camera D statures from the person's centre, its axis through the image centre
+        cam = ScaledOrthographic(cam.scale, cam.translation, focal_px=s * D, principal=(Wd / 2.0, Hd / 2.0))
+    uv = cam.project(P)
     tx, ty = (float(v) for v in cam.translation)
     noise_px = float(oc["noise_px"] if not isinstance(oc["noise_px"], list) else oc["noise_px"][c % len(oc["noise_px"])])
     noise = noise_px * rng.standard_normal(uv.shape)   # one draw per site: the groups share it

@@ -105,16 +105,17 @@ def test_every_block_jacobian_matches_finite_differences():
 
 def test_the_pinhole_image_block_matches_finite_differences():
     """With a focal length (a near camera: 1.5 statures at this scale) the image rows see depth."""
-    rng = np.random.default_rng(8)
-    prob, th, R = _problem(rng, focal_px=1.5 * 480.0)
-    X = _start(prob, th, rng)
-    obj = Objective(prob, R[None])
-    r, J = obj.jacobians(X)["image"]
-    eps = 1e-6
-    Jfd = np.stack([(obj.residuals(X + eps * np.eye(LAYOUT.size)[p])[0, obj.offsets["image"]]
-                     - obj.residuals(X - eps * np.eye(LAYOUT.size)[p])[0, obj.offsets["image"]]) / (2 * eps)
-                    for p in range(LAYOUT.size)], axis=1)
-    assert np.allclose(J[0], Jfd, atol=1e-4 * max(1.0, np.abs(Jfd).max()), rtol=1e-4)
+    for principal in (None, np.array([420.0, 560.0])):   # the axis through the waist, or off it
+        rng = np.random.default_rng(8)
+        prob, th, R = _problem(rng, focal_px=1.5 * 480.0, principal=principal)
+        X = _start(prob, th, rng)
+        obj = Objective(prob, R[None])
+        r, J = obj.jacobians(X)["image"]
+        eps = 1e-6
+        Jfd = np.stack([(obj.residuals(X + eps * np.eye(LAYOUT.size)[p])[0, obj.offsets["image"]]
+                         - obj.residuals(X - eps * np.eye(LAYOUT.size)[p])[0, obj.offsets["image"]]) / (2 * eps)
+                        for p in range(LAYOUT.size)], axis=1)
+        assert np.allclose(J[0], Jfd, atol=1e-4 * max(1.0, np.abs(Jfd).max()), rtol=1e-4), principal
     # the same pose seen orthographically projects differently: depth moves the sites
     ortho = Objective(dataclasses.replace(prob, focal_px=np.inf), R[None])
     sl = obj.offsets["image"]

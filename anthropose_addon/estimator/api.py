@@ -128,7 +128,8 @@ def _build_problem(obs: Observation, o, warnings):
                       pose_prior_fit=s4.POSE_PRIOR_FIT if pol.priors else 0.0,
                       flat_weight=s4.FLAT_WEIGHT if pol.priors else 0.0,
                       parallel_weight=s4.PARALLEL_WEIGHT if pol.priors else 0.0,
-                      focal_px=math.inf if obs.focal_px is None else obs.focal_px)
+                      focal_px=math.inf if obs.focal_px is None else obs.focal_px,
+                      principal=None if obs.focal_px is None else 0.5 * np.array(obs.image, float))
     return prob, s2.covering, s2.ratio_stats, s2.cadre
 
 
@@ -149,7 +150,7 @@ def _check_geometry(obs: Observation, warnings):
     # error tells, and estimate() warns when it is large.
 
 
-def _hypothesis_dict(h: so.Hypothesis, rank: int, stats, focal_px: float = math.inf) -> dict:
+def _hypothesis_dict(h: so.Hypothesis, rank: int, stats, prob) -> dict:
     S = float(sk.model_stature(h.lengths))
     L = h.lengths / S
     P = h.sites / S
@@ -162,8 +163,9 @@ def _hypothesis_dict(h: so.Hypothesis, rank: int, stats, focal_px: float = math.
         "camera": {"scale": h.scale * S, "translation": [float(v) for v in h.translation],
                    "rotation": h.root.tolist()},
     }
-    if math.isfinite(focal_px):
-        out["camera"]["focal_px"] = float(focal_px)
+    if math.isfinite(prob.focal_px):
+        out["camera"]["focal_px"] = float(prob.focal_px)
+        out["camera"]["principal"] = [float(v) for v in prob.principal]
     th = np.degrees(h.angles)
     k = 0
     for j in sk.JOINTS:
@@ -251,7 +253,7 @@ def estimate(observation, **options) -> dict:
         hyps = _solve(prob, obs, o, s0)
     if not hyps or not all(np.all(np.isfinite(h.sites)) for h in hyps):
         raise AnthroposeError("the solver did not converge to a finite pose; check the landmarks for swapped sides")
-    out_h = [_hypothesis_dict(h, r, stats, prob.focal_px) for r, h in enumerate(hyps)]
+    out_h = [_hypothesis_dict(h, r, stats, prob) for r, h in enumerate(hyps)]
     best = out_h[0]
     for seg, sign in obs.depth.items():
         want = "toward" if sign > 0 else "away"

@@ -12,13 +12,14 @@ Convention
     image length ``s L``).  Depth ``z`` is invisible to the camera.
 
     Beyond the paper, when the photo's focal length ``f`` (pixels) is known, the
-    same class is the pinhole camera this one approximates: a site ``z`` nearer
-    than the body's centre is magnified by ``m = 1 / (1 - s z / f)``,
+    same class is the pinhole camera this one approximates, its optical axis
+    through the principal point ``c`` (the photo's centre): a site ``z`` nearer
+    than the body's origin is magnified by ``m = 1 / (1 - s z / f)`` about ``c``,
 
-    .. math::  u = t_x + s\\,m\\,x, \\qquad v = t_y - s\\,m\\,y
+    .. math::  u = c_x + (t_x - c_x + s\\,x)\\,m, \\qquad v = c_y + (t_y - c_y - s\\,y)\\,m
 
-    (``s = f / Z_0`` for a centre ``Z_0`` from the camera; ``f = inf`` is the
-    scaled orthographic camera).
+    (``s = f / Z_0`` for an origin ``Z_0`` from the camera along its axis; ``f = inf``
+    is the scaled orthographic camera; ``c = t`` puts the axis through the origin).
 """
 
 from __future__ import annotations
@@ -44,21 +45,33 @@ class ScaledOrthographic:
     focal_px : float, optional
         The photo's focal length in pixels, when known: the pinhole camera (perspective magnification
         ``m = 1 / (1 - s z / f)``).  Default ``inf``: scaled orthographic.
+    principal : array_like, shape (2,), optional
+        The pinhole camera's principal point, pixels (the photo's centre); None: ``translation`` (the axis
+        through the camera-frame origin).  Unused orthographically.
     """
 
     scale: np.ndarray
     translation: np.ndarray
     focal_px: float = math.inf
+    principal: np.ndarray = None
 
     def __post_init__(self):
         object.__setattr__(self, "scale", np.asarray(self.scale, float))
         object.__setattr__(self, "translation", np.asarray(self.translation, float))
+        if self.principal is not None:
+            object.__setattr__(self, "principal", np.asarray(self.principal, float))
 
     @classmethod
     def from_dict(cls, camera: dict) -> "ScaledOrthographic":
         """The camera of an ``anthropose.estimate/1`` hypothesis (its ``"camera"``: scale, translation, and
-        ``focal_px`` when the observation gave one)."""
-        return cls(float(camera["scale"]), camera["translation"], float(camera.get("focal_px") or math.inf))
+        ``focal_px`` and ``principal`` when the observation gave a focal length)."""
+        return cls(float(camera["scale"]), camera["translation"], float(camera.get("focal_px") or math.inf),
+                   camera.get("principal"))
+
+    def _offset(self, ndim):
+        """``t - c`` shaped like :meth:`_st`'s translation (zero without a principal point)."""
+        _, t = self._st(ndim)
+        return np.zeros_like(t) if self.principal is None else t - self.principal
 
     @property
     def perspective(self) -> bool:
@@ -92,10 +105,11 @@ class ScaledOrthographic:
         """
         P = np.asarray(P, float)
         s, t = self._st(P.ndim)
-        s = s[..., None]
-        if self.perspective:
-            s = s * self.magnification(P)[..., None]
-        return t + s * (P[..., :2] * np.array([1.0, -1.0]))
+        q = s[..., None] * (P[..., :2] * np.array([1.0, -1.0]))
+        if not self.perspective:
+            return t + q
+        d = self._offset(P.ndim)                     # t - c
+        return t - d + (d + q) * self.magnification(P)[..., None]
 
     def unproject(self, uv, z=None):
         """Camera-frame points that project onto ``uv``: (x, y), or (x, y, z) when depths ``z`` are given.
@@ -111,35 +125,45 @@ class ScaledOrthographic:
         """
         uv = np.asarray(uv, float)
         s, t = self._st(uv.ndim)
+        zz = np.zeros(uv.shape[:-1]) if z is None else np.broadcast_to(np.asarray(z, float), uv.shape[:-1])
+        if self.perspective:   # (u - c) / m = t - c + s x  (with z = 0 when no depth is given)
+            d = self._offset(uv.ndim)
+            uv = (uv - t + d) * (1.0 - s * zz / self.focal_px)[..., None] + t - d
         xy = (uv - t) / s[..., None] * np.array([1.0, -1.0])
         if z is None:
-            return xy       # (with a focal length: at the centre's depth, z = 0)
-        z = np.broadcast_to(np.asarray(z, float), xy.shape[:-1])
-        if self.perspective:
-            xy = xy * (1.0 - s * z / self.focal_px)[..., None]
-        return np.concatenate([xy, z[..., None]], axis=-1)
+            return xy
+        return np.concatenate([xy, zz[..., None]], axis=-1)
 
     def scale_jacobian(self, P):
-        """d uv / d log s at ``P`` (..., n, 3): ``s m^2 (x, -y)`` (``s (x, -y)`` orthographic)."""
+        """d uv / d log s at ``P`` (..., n, 3): ``s m (x, -y) + (t - c + s (x, -y)) m^2 s z / f``
+        (``s (x, -y)`` orthographic)."""
         P = np.asarray(P, float)
         s, _ = self._st(P.ndim)
-        s = s[..., None] * self.magnification(P)[..., None] ** 2
-        return s * (P[..., :2] * np.array([1.0, -1.0]))
+        q = s[..., None] * (P[..., :2] * np.array([1.0, -1.0]))
+        if not self.perspective:
+            return q
+        m = self.magnification(P)[..., None]
+        a = (s * P[..., 2] / self.focal_px)[..., None]
+        return q * m + (self._offset(P.ndim) + q) * m * m * a
+
+    def translation_jacobian(self, P):
+        """d u / d tx (= d v / d ty) at ``P`` (..., n, 3): ``m`` about a fixed principal point, else 1."""
+        if self.principal is None:
+            return np.ones(np.shape(P)[:-1])
+        return self.magnification(P)
 
     def point_jacobian(self, P):
-        """d uv / d P at ``P`` (..., n, 3), shape (..., n, 2, 3): rows ``s m (1, 0, m s x / f)`` and
-        ``-s m (0, 1, m s y / f)`` (the z column is 0 orthographic)."""
+        """d uv / d P at ``P`` (..., n, 3), shape (..., n, 2, 3): ``s m`` on x, ``-s m`` on y, and the depth
+        column ``(t - c + s (x, -y)) m^2 s / f`` (0 orthographic)."""
         P = np.asarray(P, float)
         s, _ = self._st(P.ndim)
         m = self.magnification(P)
-        sm = s * m
         J = np.zeros(P.shape[:-1] + (2, 3))
-        J[..., 0, 0] = sm
-        J[..., 1, 1] = -sm
+        J[..., 0, 0] = s * m
+        J[..., 1, 1] = -s * m
         if self.perspective:
-            k = sm * m * s / self.focal_px
-            J[..., 0, 2] = k * P[..., 0]
-            J[..., 1, 2] = -k * P[..., 1]
+            q = s[..., None] * (P[..., :2] * np.array([1.0, -1.0]))
+            J[..., :, 2] = (self._offset(P.ndim) + q) * (m * m * s / self.focal_px)[..., None]
         return J
 
     @classmethod

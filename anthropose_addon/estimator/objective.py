@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import ScaledOrthographic
 from .kinematics import KINEMATICS as KIN, cross
 from .layout import FIRST_OF_TYPE, LAYOUT
 from .lm import LMResult, levenberg_marquardt
@@ -174,11 +173,11 @@ class ImageBlock:
         self.weight = w if w is None or site_mask is None else w[site_mask]
         self.size = 2 * len(self.obs)
         self.sites = self.obs
-        self.focal_px = prob.focal_px
+        self.camera = prob.camera
 
     def rows(self, ev: Evaluation) -> Rows:
         o, B = self.obs, ev.B
-        cam = ScaledOrthographic(ev.s, ev.X[:, LAYOUT.translation], self.focal_px)
+        cam = self.camera(ev.s, ev.X[:, LAYOUT.translation])
         r_img = cam.project(ev.P[:, o]) - self.uv[None]                 # (B, n, 2)
         if self.weight is not None:
             r_img = r_img * self.weight[None, :, None]
@@ -195,10 +194,11 @@ class ImageBlock:
         c = ev.col
         if c[LAYOUT.log_scale] >= 0:
             J[:, :, :, c[LAYOUT.log_scale]] = cam.scale_jacobian(ev.P[:, o])
+        dt = cam.translation_jacobian(ev.P[:, o]) if cam.perspective else 1.0
         if c[LAYOUT.tx] >= 0:
-            J[:, :, 0, c[LAYOUT.tx]] = 1.0
+            J[:, :, 0, c[LAYOUT.tx]] = dt
         if c[LAYOUT.ty] >= 0:
-            J[:, :, 1, c[LAYOUT.ty]] = 1.0
+            J[:, :, 1, c[LAYOUT.ty]] = dt
         if cam.perspective:   # d(u, v) = (d uv / d P) dP, depth included
             J[:, :, :, ev.pose_cols] = np.einsum("bnkc,bqnc->bnkq", cam.point_jacobian(ev.P[:, o]),
                                                  ev.pose_jacobian_xyz(o))

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import skeleton as sk
+from .camera import ScaledOrthographic
 from .kinematics import KINEMATICS as KIN, axis_rotations
 from .layout import FIRST_OF_TYPE, LAYOUT
 
@@ -78,6 +79,12 @@ class Problem:
     #: The photo's focal length in pixels when the observation gives it (the pinhole camera of
     #: :class:`.camera.ScaledOrthographic`); inf: scaled orthographic, the paper's camera.
     focal_px: float = math.inf
+    #: The pinhole camera's principal point, pixels (the photo's centre; None: through the body's origin).
+    principal: np.ndarray = None
+
+    def camera(self, s, t):
+        """The camera of scale(s) ``s`` and translation(s) ``t`` (the pinhole one with a focal length)."""
+        return ScaledOrthographic(s, t, self.focal_px, self.principal)
 
     def __post_init__(self):
         self.obs = np.array([_SITE[s] for s in self.sites], dtype=int)

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import skeleton as sk
-from .camera import ScaledOrthographic
 from .errors import AnthroposeError
 from .kinematics import KINEMATICS as KIN
 from .layout import FIRST_OF_TYPE, LAYOUT
@@ -176,7 +175,7 @@ def describe(prob: Problem, X, R_ref, cost, score=None):
               / np.array([sk.model_stature(l) for l in L]))
     out = []
     for b in range(X.shape[0]):
-        pred = ScaledOrthographic(s[b], X[b, LAYOUT.translation], prob.focal_px).project(P[b, prob.obs])
+        pred = prob.camera(s[b], X[b, LAYOUT.translation]).project(P[b, prob.obs])
         rms = float(np.sqrt(np.mean(np.sum((pred - prob.uv) ** 2, axis=1))))
         out.append(Hypothesis(X[b].copy(), R_ref[b].copy(), float(cost[b]), L[b].copy(), P[b].copy(),
                               R[b].copy(), R0[b].copy(), rms, 0.0 if score is None else float(score[b]),
