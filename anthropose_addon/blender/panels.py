@@ -51,6 +51,7 @@ class ANTHROPOSE_PT_main(_Panel, bpy.types.Panel):
         col.operator("anthropose.load_photo", icon="IMAGE_DATA")
         if s.image is not None:
             col.label(text=f"{s.image.name} ({s.image.size[0]}x{s.image.size[1]})")
+            col.prop(s, "focal_35mm")
         else:
             col.label(text="No photo: load one to start", icon="INFO")
         col = layout.column(align=True)

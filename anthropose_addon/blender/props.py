@@ -101,6 +101,11 @@ class AnthroposeSettings(bpy.types.PropertyGroup):
     image: PointerProperty(name="Photo", type=bpy.types.Image)
     image_width: IntProperty(name="Width", description="Photo width in pixels", default=0, min=0)
     image_height: IntProperty(name="Height", description="Photo height in pixels", default=0, min=0)
+    focal_35mm: FloatProperty(name="Focal Length", default=0.0, min=0.0, max=5000.0, soft_max=300.0, precision=1,
+                              description="The photo's focal length, 35 mm equivalent (its EXIF "
+                                          "FocalLengthIn35mmFilm), in mm. 0: unknown, the photo is treated as seen "
+                                          "from far (orthographic). Given, the estimate and the camera use a "
+                                          "perspective camera: better for photos taken from a few metres")
     camera: PointerProperty(name="Camera", type=bpy.types.Object)
     rig: PointerProperty(name="Armature", type=bpy.types.Object)
     landmarks: CollectionProperty(type=AnthroposeLandmark)

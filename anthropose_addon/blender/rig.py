@@ -188,23 +188,39 @@ def ground_offset(sites) -> float:
     return -float(min(ys))
 
 
+#: Sensor width (mm) of the perspective camera: the lens is then the 35 mm-equivalent focal length.
+SENSOR_MM = 36.0
+
+
 def camera_params(hypothesis: dict, width: int, height: int, stature_m: float) -> dict:
-    """Orthographic camera (in armature space) reproducing the estimate's projection.
+    """The camera (in armature space) reproducing the estimate's projection.
 
     The estimate's :class:`~..estimator.camera.ScaledOrthographic` (x, y camera frame, stature
     units) with Blender world ``X = x*stature, Z = (y + g)*stature``, ``g`` the
-    :func:`ground_offset` of the hypothesis' sites.  The
-    camera looks along +Y; ``ortho_scale`` spans the larger image side.
+    :func:`ground_offset` of the hypothesis' sites.  The camera looks along +Y.  Orthographic
+    (``type`` ``"ORTHO"``): ``ortho_scale`` spans the larger image side.  With the photo's focal length
+    (the hypothesis' ``camera.focal_px``): the pinhole camera, ``f / s`` statures in front of the waist,
+    its axis through the photo's centre, ``lens`` in mm on a :data:`SENSOR_MM` sensor fitted to the larger
+    side.
     """
     cam = ScaledOrthographic.from_dict(hypothesis["camera"])
     # the camera-frame point seen at the image centre is where the Blender camera sits (x, z)
     x, y = cam.unproject([width / 2.0, height / 2.0])
     cx = float(x) * stature_m
     cz = (float(y) + ground_offset(hypothesis["sites"])) * stature_m
-    extent = max(width, height) * stature_m / float(cam.scale)
-    return {"ortho_scale": extent, "location": (cx, -10.0 * stature_m, cz),
-            "rotation_euler": (math.pi / 2, 0.0, 0.0), "clip_end": 40.0 * stature_m,
-            "resolution": (int(width), int(height))}
+    out = {"type": "ORTHO", "location": (cx, -10.0 * stature_m, cz), "rotation_euler": (math.pi / 2, 0.0, 0.0),
+           "clip_end": 40.0 * stature_m, "resolution": (int(width), int(height))}
+    if cam.perspective:
+        # the axis through the principal point c: the camera-frame point (c - t) / s (y flipped) at depth 0
+        c = np.asarray(cam.principal if cam.principal is not None else cam.translation, float)
+        ax = (c - cam.translation) / float(cam.scale) * np.array([1.0, -1.0])
+        out.update(type="PERSP", lens=cam.focal_px * SENSOR_MM / max(width, height),
+                   location=(float(ax[0]) * stature_m, -cam.focal_px / float(cam.scale) * stature_m,
+                             (float(ax[1]) + ground_offset(hypothesis["sites"])) * stature_m),
+                   shift=((c[0] - width / 2.0) / max(width, height), (height / 2.0 - c[1]) / max(width, height)))
+    else:
+        out["ortho_scale"] = max(width, height) * stature_m / float(cam.scale)
+    return out
 
 
 def project_to_pixels(points_world, camera_obj, scene) -> np.ndarray:
@@ -394,7 +410,8 @@ def pose_rig(obj, hypothesis: dict, stature_m: float):
 
 def camera_for_estimate(hypothesis: dict, width: int, height: int, stature_m: float,
                         camera=None, rig=None, scene=None, collection=None):
-    """Orthographic camera whose view reproduces the estimate's projection.
+    """The camera whose view reproduces the estimate's projection (orthographic, or the pinhole camera of a
+    photo whose focal length the observation gave: :func:`camera_params`).
 
     Seen through it (at ``width`` x ``height`` pixels, which is set on
     ``scene.render`` when ``scene`` is given), every site of a rig posed with
@@ -411,11 +428,14 @@ def camera_for_estimate(hypothesis: dict, width: int, height: int, stature_m: fl
         camera = bpy.data.objects.new("Anthropose Camera", cam_data)
         (collection or bpy.context.collection).objects.link(camera)
     cd = camera.data
-    cd.type = "ORTHO"
+    cd.type = p["type"]
     cd.sensor_fit = "AUTO"
-    cd.shift_x = cd.shift_y = 0.0
+    cd.shift_x, cd.shift_y = p.get("shift", (0.0, 0.0))
     cd.clip_start = 0.01
     cd.clip_end = p["clip_end"]
+    if p["type"] == "PERSP":
+        cd.sensor_width = SENSOR_MM
+        cd.lens = p["lens"]
     local = Matrix.Translation(Vector(p["location"])) @ Euler(p["rotation_euler"]).to_matrix().to_4x4()
     scale = 1.0
     if rig is not None:
@@ -427,7 +447,8 @@ def camera_for_estimate(hypothesis: dict, width: int, height: int, stature_m: fl
         camera.matrix_world = Matrix.LocRotScale(loc, rot, Vector((1, 1, 1)))
     else:
         camera.matrix_world = local
-    cd.ortho_scale = p["ortho_scale"] * scale
+    if p["type"] == "ORTHO":
+        cd.ortho_scale = p["ortho_scale"] * scale
     if scene is not None:
         scene.render.resolution_x, scene.render.resolution_y = p["resolution"]
         scene.render.resolution_percentage = 100

@@ -39,9 +39,24 @@ def observation_from_settings(settings, with_depth=True) -> dict:
              for sg in settings.segments if sg.depth in ("toward", "away")} if with_depth else {}
     image = ((settings.image_width, settings.image_height)
              if settings.image_width > 0 and settings.image_height > 0 else None)
+    focal = focal_px(settings.focal_35mm, image) if image and settings.focal_35mm > 0 else None
     obs = formats.Observation(landmarks=lms, parallel=tuple(sg.segment for sg in settings.segments if sg.parallel),
-                              population=settings.population, image=image, depth=depth)
+                              population=settings.population, image=image, depth=depth, focal_px=focal)
     return formats.observation_to_dict(obs)
+
+
+#: The diagonal (mm) of a 36 x 24 mm frame: a 35 mm-equivalent focal length is relative to it.
+FRAME_DIAGONAL_MM = math.hypot(36.0, 24.0)
+
+
+def focal_px(focal_35mm: float, image) -> float:
+    """Pixels of a 35 mm-equivalent focal length on a photo of ``image`` = (width, height) pixels."""
+    return float(focal_35mm) / FRAME_DIAGONAL_MM * math.hypot(*image)
+
+
+def focal_35mm(focal_px_: float, image) -> float:
+    """The inverse of :func:`focal_px`."""
+    return float(focal_px_) * FRAME_DIAGONAL_MM / math.hypot(*image)
 
 
 #: Import Landmarks' formats: (identifier, label, description); AUTO tells them apart by their keys.
@@ -130,6 +145,8 @@ def apply_observation(settings, obs: formats.Observation):
     settings.population = obs.population
     if obs.image is not None and settings.image is None:
         settings.image_width, settings.image_height = obs.image
+    if obs.focal_px is not None and obs.image is not None:
+        settings.focal_35mm = focal_35mm(obs.focal_px, obs.image)
 
 
 def image_size(settings):

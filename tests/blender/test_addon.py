@@ -102,6 +102,67 @@ def test_rig_pose_and_camera_exact(empty_scene, addon):
     assert body.parent is obj and len(body.vertex_groups) > 10
 
 
+def test_a_photo_with_its_focal_length_gets_a_perspective_camera(empty_scene, addon):
+    """The hypothesis of a photo whose focal length was given: a perspective camera (lens on a 36 mm sensor)
+    through which every bone end lands on the estimate's pinhole projection, the rig scaled or not."""
+    import bpy
+    rig = sub(addon, "blender.rig")
+    camera = sub(addon, "estimator.camera")
+    h = fake_hypothesis(scale=380.0, translation=(300.0, 260.0))
+    f = 1.6 * 380.0                                    # 1.6 statures away: strong perspective
+    h["camera"].update(focal_px=f, principal=[W / 2.0, H / 2.0])
+    want = camera.ScaledOrthographic.from_dict(h["camera"]).project(np.array([h["sites"][s] for s in sk.SITES]))
+    ortho = np.array([project(h, s) for s in sk.SITES])
+    assert np.abs(want - ortho).max() > 5.0           # the perspective is visible
+    for scale in (1.0, 2.5):
+        obj = rig.build_rig(f"R{scale}", LENGTHS, 1.8)
+        obj.scale = (scale, scale, scale)
+        bpy.context.view_layer.update()
+        rig.pose_rig(obj, h, 1.8)
+        cam = rig.camera_for_estimate(h, W, H, 1.8, rig=obj, scene=empty_scene)
+        assert cam.data.type == "PERSP" and cam.data.lens == pytest.approx(f * 36.0 / max(W, H))
+        empty_scene.camera = cam
+        bpy.context.view_layer.update()
+        pos = rig.rig_site_positions(obj)
+        px = rig.project_to_pixels([pos[s] for s in sk.SITES], cam, empty_scene)
+        assert np.abs(px - want).max() < 0.01, scale
+    # an orthographic hypothesis refits the same camera back to orthographic
+    cam = rig.camera_for_estimate(fake_hypothesis(scale=380.0), W, H, 1.8, camera=cam, scene=empty_scene)
+    assert cam.data.type == "ORTHO" and cam.data.shift_x == 0.0
+
+
+def test_a_photo_from_a_few_metres_with_its_focal_length(empty_scene, addon, tmp_path):
+    """The artist's path for a near photo: landmarks of a pinhole camera 1.6 statures away, the focal length
+    typed in (or imported with the landmarks), Estimate: the scene camera becomes that perspective camera and
+    the rig's bone ends land on the clicks through it."""
+    import bpy
+    camera, state = sub(addon, "estimator.camera"), sub(addon, "blender.state")
+    h = fake_hypothesis(scale=380.0, translation=(330.0, 250.0))
+    f = 1.6 * 380.0
+    cam = camera.ScaledOrthographic(380.0, (330.0, 250.0), f, (W / 2.0, H / 2.0))
+    P = np.array([h["sites"][x] for x in sk.SITES])
+    uv = cam.project(P)
+    obs = {"format": "anthropose.observation/1", "image": {"width": W, "height": H, "focal_px": f},
+           "landmarks": {x: uv[sk.SITES.index(x)].tolist() for x in CLICKED}, "parallel": []}
+    png, lj = tmp_path / "photo.png", tmp_path / "obs.json"
+    write_png(png)
+    lj.write_text(json.dumps(obs))
+    assert bpy.ops.anthropose.load_photo(filepath=str(png)) == {"FINISHED"}
+    s = bpy.context.scene.anthropose
+    assert bpy.ops.anthropose.import_landmarks(filepath=str(lj)) == {"FINISHED"}
+    assert s.focal_35mm == pytest.approx(state.focal_35mm(f, (W, H)), rel=1e-5) and s.focal_35mm > 0
+    assert state.observation_from_settings(s)["image"]["focal_px"] == pytest.approx(f, rel=1e-5)
+    assert bpy.ops.anthropose.estimate() == {"FINISHED"}
+    assert s.camera.data.type == "PERSP"
+    assert json.loads(s.estimate_json)["hypotheses"][0]["camera"]["focal_px"] == pytest.approx(f, rel=1e-5)
+    err = projected_errors(addon, s, bpy.context.scene)
+    assert np.median(list(err.values())) < 3.0 and max(err.values()) < 8.0, err
+    # focal length 0 (unknown): the next estimate is orthographic again
+    s.focal_35mm = 0.0
+    assert "focal_px" not in state.observation_from_settings(s)["image"]
+    assert bpy.ops.anthropose.estimate() == {"FINISHED"} and s.camera.data.type == "ORTHO"
+
+
 # --- the workflow -------------------------------------------------------------------
 def test_workflow_save_reload(empty_scene, addon, tmp_path):
     import bpy
