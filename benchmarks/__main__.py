@@ -113,7 +113,8 @@ LABELS = {
     "method_taylor": "method taylor (22 sites)",
     "method_unconstrained": "method unconstrained (22 sites)",
     "warm_flip": "warm re-solve after flipping LLA",
-    "warm_drag_3px": "warm re-solve after a 3 px drag of lw",
+    "warm_drag_3px": "warm re-solve after a 3 px drag of lw (the full budget: the add-on's release)",
+    "warm_drag_live": "the same, a mouse move's live update (the add-on's LIVE_ITER iterations)",
     "import": "`python -c 'import anthropose_addon.estimator'` (whole process)",
     "cli_1": "CLI, 1 observation (whole process)",
 }

@@ -66,7 +66,7 @@ def test_warm_flip(benchmark, cold_estimates):
     _info(benchmark, case="warm_flip", flipped=int(sum(took)), of=len(items))
 
 
-def test_warm_drag(benchmark, cold_estimates):
+def _drag_inputs(cold_estimates):
     rng = np.random.default_rng(6)
     items = []
     for obs, est in cold_estimates:
@@ -75,6 +75,11 @@ def test_warm_drag(benchmark, cold_estimates):
         ang = rng.uniform(0, 2 * np.pi)
         o["landmarks"][site] = [o["landmarks"][site][0] + 3.0 * np.cos(ang), o["landmarks"][site][1] + 3.0 * np.sin(ang)]
         items.append((o, est["hypotheses"][0]))
+    return items
+
+
+def test_warm_drag(benchmark, cold_estimates):
+    items = _drag_inputs(cold_estimates)
 
     def run(item):
         o, best = item
@@ -82,3 +87,22 @@ def test_warm_drag(benchmark, cold_estimates):
 
     res = benchmark.pedantic(run, setup=Cycle(items), rounds=rounds(20, 4), warmup_rounds=1)
     _info(benchmark, case="warm_drag_3px", moved_site="lw", rms_px=res["hypotheses"][0]["rms_px"])
+
+
+def test_warm_drag_live(benchmark, cold_estimates):
+    """What the add-on solves per mouse move of a drag (anthropose_addon/blender/drag.py: LIVE_ITER iterations
+    from the last pose; the release then re-solves in full, the case above)."""
+    from anthropose_addon.estimator.step4_minimise import LIVE_ITER
+    items = _drag_inputs(cold_estimates)
+
+    def run(item):
+        o, best = item
+        return estimate(o, warm_start=best, warm_iter=LIVE_ITER)
+
+    res = benchmark.pedantic(run, setup=Cycle(items), rounds=rounds(20, 4), warmup_rounds=1)
+    full = [estimate(o, warm_start=b)["hypotheses"][0] for o, b in items]
+    live = [estimate(o, warm_start=b, warm_iter=LIVE_ITER)["hypotheses"][0] for o, b in items]
+    gap = max(max(float(np.linalg.norm(np.subtract(a["sites"][k], b["sites"][k]))) for k in a["sites"])
+              for a, b in zip(live, full))
+    _info(benchmark, case="warm_drag_live", moved_site="lw", iterations=LIVE_ITER,
+          rms_px=res["hypotheses"][0]["rms_px"], max_site_gap_to_full_statures=round(gap, 4))

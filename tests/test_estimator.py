@@ -241,6 +241,29 @@ def test_warm_re_solve_of_an_unchanged_observation_stays(flip_case):
     assert h["cost"] <= 1.05 * best["cost"] + 1.0
 
 
+def test_a_live_drag_converges_to_the_full_re_solve(flip_case):
+    """The add-on's drag: a few iterations per mouse move, each from the last pose, then the full re-solve on
+    release.  A wrist dragged 6 px in 6 moves ends where one full re-solve of the final clicks ends, and each
+    live update already lands the wrist near its click."""
+    from anthropose_addon.estimator.camera import ScaledOrthographic
+    from anthropose_addon.estimator.step4_minimise import LIVE_ITER
+    obs, best = flip_case
+    site = "lw"
+    u0, v0 = obs["landmarks"][site]
+    h = best
+    for k in range(1, 7):
+        o = copy.deepcopy(obs)
+        o["landmarks"][site] = [u0 + k, v0 - 0.5 * k]
+        h = estimate(o, warm_start=h, warm_iter=LIVE_ITER)["hypotheses"][0]
+        cam = ScaledOrthographic.from_dict(h["camera"])
+        assert np.linalg.norm(cam.project(np.array([h["sites"][site]]))[0] - o["landmarks"][site]) < 4.0, k
+    released = estimate(o, warm_start=h)["hypotheses"][0]
+    full = estimate(o, warm_start=best)["hypotheses"][0]
+    gap = max(np.linalg.norm(np.subtract(released["sites"][x], full["sites"][x])) for x in full["sites"])
+    assert gap < 0.01                                   # 1 % of stature
+    assert released["rms_px"] <= full["rms_px"] + 0.2
+
+
 def test_two_sequential_warm_flips_keep_both(flip_case, monkeypatch):
     obs, best = flip_case
     _warm_only(monkeypatch)

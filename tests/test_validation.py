@@ -89,6 +89,7 @@ def test_unknown_keys_are_named_but_not_all_of_millions():
     ({"max_iter": "5"}, "max_iter must be an integer"),
     ({"max_iter": True}, "max_iter must be an integer"),
     ({"max_iter": 10 ** 400}, "max_iter must be an integer"),
+    ({"warm_iter": 0}, "warm_iter must be an integer from 1"),
     ({"proportion_prior": 10 ** 400}, "proportion_prior must be a number"),
     ({"max_candidates": None}, "max_candidates must be an integer"),
     ({"max_hypotheses": 0}, "max_hypotheses must be an integer from 1"),

@@ -9,6 +9,10 @@ On release the operator stores the last good estimate and applies it in full
 far worse than the pose the drag started from, is refused: the rig keeps its
 last good pose and the landmark still goes where the artist put it.
 
+A mouse move's re-solve takes :data:`LIVE_ITER` iterations from the last pose (each move starts where the
+previous one ended, so the rig converges as the drag goes on); the release re-solves with the full budget,
+so the pose kept is the converged one.
+
 Throttling: Blender keeps only the newest of the mouse moves queued while a
 re-solve runs (the older ones become ``INBETWEEN_MOUSEMOVE``, which the modal
 ignores), so a slow re-solve skips moves instead of lagging behind them; moves
@@ -20,10 +24,12 @@ from __future__ import annotations
 import statistics
 import time
 
+from ..estimator.step4_minimise import LIVE_ITER
 from . import props, rig, state
 
 #: Photo pixels the landmark must move from where the rig was last solved before it is solved again.
 MIN_MOVE_PX = 0.5
+
 #: A re-solve is refused when its RMS exceeds max(RMS_FACTOR x, RMS_JUMP_PX +) the starting pose's.
 RMS_FACTOR = 2.0
 RMS_JUMP_PX = 5.0
@@ -65,8 +71,9 @@ class LiveDrag:
             return None
         return cls(settings, site, hyp, max_hypotheses)
 
-    def follow(self, context, settings, force=False) -> bool:
-        """Re-solve for the landmark's present place and re-pose; False when skipped or refused."""
+    def follow(self, context, settings, force=False, live=True) -> bool:
+        """Re-solve for the landmark's present place and re-pose; False when skipped or refused.
+        ``live``: a mouse move's few iterations (:data:`LIVE_ITER`); False: the full re-solve."""
         lm = props.landmark(settings, self.site)
         if not force and max(abs(lm.x - self.solved_at[0]), abs(lm.y - self.solved_at[1])) < MIN_MOVE_PX:
             return False
@@ -74,7 +81,7 @@ class LiveDrag:
         t0 = time.perf_counter()
         try:
             est = state.run_estimator(state.observation_from_settings(settings), self.max_hypotheses,
-                                      warm_start=self.hyp)
+                                      warm_start=self.hyp, warm_iter=LIVE_ITER if live else None)
             h = est["hypotheses"][0]
             rms = float(h["rms_px"])
             if not rms <= self.rms_limit:
@@ -89,14 +96,16 @@ class LiveDrag:
             self.refused = f"the rig cannot follow ({type(e).__name__}: {e}): it keeps its last good pose"
             return False
         self.hyp, self.est, self.refused = h, est, None
-        self.update_ms.append(1000.0 * (time.perf_counter() - t0))
+        if live:  # the release's full re-solve is not a live update
+            self.update_ms.append(1000.0 * (time.perf_counter() - t0))
         return True
 
     def finish(self, context, settings):
-        """The release: a last re-solve if the final place was not solved; the estimate to keep, or None."""
+        """The release: the full re-solve at the final place, from the last live pose; the estimate to keep
+        (the last good one if that is refused), or None when the rig never followed."""
         lm = props.landmark(settings, self.site)
-        if (lm.x, lm.y) != self.solved_at:
-            self.follow(context, settings, force=True)
+        if self.update_ms or (lm.x, lm.y) != self.solved_at:
+            self.follow(context, settings, force=True, live=False)
         return self.est
 
     def status(self) -> str:

@@ -179,15 +179,18 @@ def check_ready(settings) -> formats.Observation:
 
 
 # --- estimator ------------------------------------------------------------------
-def run_estimator(observation: dict, max_hypotheses: int = 8, warm_start: dict | None = None) -> dict:
+def run_estimator(observation: dict, max_hypotheses: int = 8, warm_start: dict | None = None,
+                  warm_iter: int | None = None) -> dict:
     """Call the embedded estimator; AnthroposeError -> UserError.  ``warm_start``: the hypothesis on the
-    rig, to re-solve from it (a dragged landmark, a flip) instead of searching from scratch."""
+    rig, to re-solve from it (a dragged landmark, a flip) instead of searching from scratch; ``warm_iter``:
+    that re-solve's iterations (None: the estimator's default)."""
+    extra = {} if warm_iter is None else {"warm_iter": int(warm_iter)}
     try:
         from ..estimator.api import estimate
     except ImportError as e:
         raise UserError(f"the estimator is not available in this build ({e}); reinstall the extension") from None
     try:
-        return estimate(observation, max_hypotheses=max_hypotheses, warm_start=warm_start)
+        return estimate(observation, max_hypotheses=max_hypotheses, warm_start=warm_start, **extra)
     except AnthroposeError as e:
         raise UserError(str(e)) from None
     except Exception as e:  # an estimator bug: a report for the artist, never a traceback

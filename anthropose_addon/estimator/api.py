@@ -58,12 +58,13 @@ class _SingleThreadBLAS:
         return False
 
 _DEFAULTS = dict(method="paper", max_hypotheses=8, length_sigmas=2.0, ratio_sigmas=2.0,
-                 max_candidates=8, max_iter=40, warm_start=None, limit_margin_deg=0.0,
+                 max_candidates=8, max_iter=40, warm_start=None, warm_iter=30, limit_margin_deg=0.0,
                  proportion_prior=1.0)
 
 
 #: Allowed range of each numeric option: (integer?, lowest, highest).
 _OPTION_RANGES = {"max_hypotheses": (True, 1, 1000), "max_candidates": (True, 1, 1000), "max_iter": (True, 1, 10_000),
+                  "warm_iter": (True, 1, 10_000),
                   "length_sigmas": (False, 1e-3, 100.0), "ratio_sigmas": (False, 1e-3, 100.0),
                   "limit_margin_deg": (False, 0.0, 90.0), "proportion_prior": (False, 0.0, 1e3)}
 
@@ -194,7 +195,8 @@ def _solve(prob, obs, o, s0):
         # prior are absolute, so nothing else changes).
         prob = dataclasses.replace(prob, lengths0=L)
         x, R = s4.warm_vector(prob, warm)
-        h = so.warm_solve(prob, x, R, flip_chain_edges=s4.flip_edges(prob, x, R, tuple(obs.depth)))
+        h = so.warm_solve(prob, x, R, max_iter=o["warm_iter"],
+                          flip_chain_edges=s4.flip_edges(prob, x, R, tuple(obs.depth)))
         if all(h.depth_sign(seg) == sign for seg, sign in obs.depth.items()):
             return [h]
         # The mirrored limb was out of reach from the previous pose: search again from scratch with the
@@ -222,6 +224,9 @@ def estimate(observation, **options) -> dict:
         A hypothesis of a previous estimate of (nearly) the same
         observation: skips Step 3 and refines from it (a dragged point, or
         a flip when the observation's ``depth`` forces one segment).
+    warm_iter : int
+        Iterations of that warm re-solve (default 30; the add-on's live
+        drag takes a few per mouse move and the full budget on release).
     length_sigmas, ratio_sigmas : float
         Widths of the length bounds and covering-ratio bands, in population
         standard deviations around the initial estimate (default 2).

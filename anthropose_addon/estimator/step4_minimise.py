@@ -63,6 +63,9 @@ POLISH_FREE_SCALE = True
 #: iterations; the LM's usual 1e-4 then crept along the flat length valley for the rest of its 30 (cost
 #: 20.6 -> 20.0 px^2 over 28 iterations on a bench observation) and moved lengths the artist did not touch.
 DRAG_TOL = 1e-2
+#: Iterations of a drag's live update (``estimate(..., warm_start=h, warm_iter=LIVE_ITER)`` per mouse move, each
+#: from the last pose; the release re-solves with the full budget).  make bench, 3 px drag: benchmarks/README.md.
+LIVE_ITER = 4
 #: Least depth on the segments marked parallel (Step 4).
 PARALLEL_WEIGHT = 1.0
 #: Scale of the robust loss on the clicks, as a fraction of the person's height in pixels.

@@ -149,10 +149,13 @@ def test_drag_rig_follows_landmark(estimated, ext, monkeypatch, capsys):
     after = projected_sites(addon, s)
     assert float(np.hypot(*(after[DRAGGED] - [lm.x, lm.y]))) < FOLLOW_PX
 
-    # the operator's result is the API's: the same warm re-solves, one per move
+    # the operator's result is the API's: the same warm re-solves, a few iterations per move, then the full
+    # re-solve on release
+    live_iter = sub(addon, "blender.drag").LIVE_ITER
     h = hyp0
     for obs in observations:
-        h = estimate(obs, warm_start=h, max_hypotheses=8)["hypotheses"][0]
+        h = estimate(obs, warm_start=h, max_hypotheses=8, warm_iter=live_iter)["hypotheses"][0]
+    h = estimate(observations[-1], warm_start=h, max_hypotheses=8)["hypotheses"][0]
     shown = api.current_hypothesis(s)
     for key in ("sites", "frames", "lengths"):
         assert np.allclose(np.array(list(shown[key].values())), np.array(list(h[key].values())), atol=1e-9), key
