@@ -14,7 +14,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..estimator import fileio, skeleton
 from ..estimator.errors import AnthroposeError
-from . import drag, overlay, props, state
+from . import drag, overlay, photo_file, props, state
 from .state import UserError
 
 def _set_placing_site(context, site):
@@ -56,7 +56,7 @@ class ANTHROPOSE_OT_load_photo(bpy.types.Operator, ImportHelper):
         if not self.filepath or not os.path.isfile(path):
             self.report({"ERROR"}, f"Photo not found: '{self.filepath}'. Pick an existing image file")
             return {"CANCELLED"}
-        hs = state.header_size(path)
+        hs = photo_file.header_size(path)
         msg = state.photo_too_large(*hs) if hs else None
         if msg:  # refused before Blender decodes the pixels
             self.report({"ERROR"}, f"Photo not loaded: {msg}")
@@ -83,7 +83,11 @@ class ANTHROPOSE_OT_load_photo(bpy.types.Operator, ImportHelper):
         settings = _settings(context)
         state.setup_photo_camera(context, settings, img)
         state.view_through_camera(context)
-        self.report({"INFO"}, f"Photo {img.size[0]}x{img.size[1]} loaded; now Place Landmarks")
+        # a new photo's focal length: its own EXIF's, else unknown (the last photo's does not apply)
+        f35 = photo_file.focal_35mm(path)
+        settings.focal_35mm = f35 or 0.0
+        lens = f"; focal length {f35:g} mm (35 mm equivalent, from its EXIF)" if f35 else ""
+        self.report({"INFO"}, f"Photo {img.size[0]}x{img.size[1]} loaded{lens}; now Place Landmarks")
         return {"FINISHED"}
 
 

@@ -353,46 +353,6 @@ def photo_too_large(w: int, h: int) -> str | None:
     return None
 
 
-def header_size(path):
-    """(width, height) from a PNG or JPEG file's header without decoding it, or None for other files.
-
-    Lets Load Photo refuse a huge photo before Blender decodes its pixels.
-    """
-    import struct
-    try:
-        with open(path, "rb") as f:
-            head = f.read(26)
-            if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
-                return struct.unpack(">II", head[16:24])
-            if head[:2] != b"\xff\xd8":
-                return None
-            f.seek(2)
-            while True:  # JPEG: walk the markers to the frame header (SOFn)
-                b = f.read(1)
-                while b == b"\xff":
-                    b = f.read(1)
-                if not b:
-                    return None
-                marker = b[0]
-                if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-                    continue  # markers without a length
-                seg = f.read(2)
-                if len(seg) < 2:
-                    return None
-                n = struct.unpack(">H", seg)[0]
-                if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-                    sof = f.read(5)
-                    if len(sof) < 5:
-                        return None
-                    h, w = struct.unpack(">HH", sof[1:5])
-                    return w, h
-                if n < 2:
-                    return None
-                f.seek(n - 2, 1)
-    except OSError:
-        return None
-
-
 def setup_photo_camera(context, settings, image):
     """Ortho camera looking along +Y with the photo as its background, resolution = photo."""
     import bpy

@@ -163,6 +163,25 @@ def test_a_photo_from_a_few_metres_with_its_focal_length(empty_scene, addon, tmp
     assert bpy.ops.anthropose.estimate() == {"FINISHED"} and s.camera.data.type == "ORTHO"
 
 
+def test_load_photo_reads_the_focal_length_from_exif(empty_scene, addon, tmp_path):
+    """A JPEG whose EXIF records FocalLengthIn35mmFilm: Load Photo fills the Focal Length; a photo without
+    one resets it to 0 (unknown), so one photo's lens is never applied to another."""
+    import bpy
+    from jpeg_exif import exif_segment
+    img = bpy.data.images.new("gen", W, H)
+    img.filepath_raw = str(tmp_path / "plain.jpg")
+    img.file_format = "JPEG"
+    img.save()
+    bpy.data.images.remove(img)
+    data = (tmp_path / "plain.jpg").read_bytes()
+    (tmp_path / "phone.jpg").write_bytes(data[:2] + exif_segment(26) + data[2:])
+    assert bpy.ops.anthropose.load_photo(filepath=str(tmp_path / "phone.jpg")) == {"FINISHED"}
+    s = bpy.context.scene.anthropose
+    assert s.focal_35mm == 26.0 and s.image.size[0] == W
+    assert bpy.ops.anthropose.load_photo(filepath=str(tmp_path / "plain.jpg")) == {"FINISHED"}
+    assert s.focal_35mm == 0.0
+
+
 # --- the workflow -------------------------------------------------------------------
 def test_workflow_save_reload(empty_scene, addon, tmp_path):
     import bpy
