@@ -48,6 +48,10 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
     return s4.distinct(hyps, max_hypotheses, sites=prob.obs)
 
 
+#: Orthographic answers refitted under the pinhole camera, per hypothesis returned.
+PINHOLE_POOL = 2
+
+
 def _solve_pinhole(prob: Problem, s0, max_hypotheses, max_candidates, free_lengths, max_iter):
     """A photo with a known focal length: Steps 3-4 under the paper's scaled orthographic camera, then Step 4
     again under the pinhole camera from each hypothesis (beyond the paper).
@@ -56,7 +60,8 @@ def _solve_pinhole(prob: Problem, s0, max_hypotheses, max_candidates, free_lengt
     the scale and lean the body toward the lens (bench at 1.7 statures: 35-55 px RMS on a few percent of the
     cases), while the refit from the orthographic answer lands on the clicks.
     """
-    hyps = solve(dataclasses.replace(prob, focal_px=math.inf), s0, max_hypotheses=max_hypotheses,
+    # twice as many orthographic answers as are returned: under the pinhole camera near-copies merge
+    hyps = solve(dataclasses.replace(prob, focal_px=math.inf), s0, max_hypotheses=PINHOLE_POOL * max_hypotheses,
                  max_candidates=max_candidates, free_lengths=free_lengths, max_iter=max_iter)
     X = np.stack([h.x for h in hyps])
     R = np.stack([h.R_ref for h in hyps])
