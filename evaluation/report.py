@@ -567,10 +567,17 @@ def render_tables(res, rows, ctx, plots, out: Path | None = None, single_file=Fa
             f"{cfg['parallel']['threshold_deg']} deg, methods {', '.join(s0)}; {res['elapsed_s']:.0f} s; "
             f"version {version_text(res['package_version'])}.")
     if cfg["mode"] == "bench":
+        cc = cfg["camera"]
+        D = cc.get("distance_statures", 0.0)
+        camera = ("scaled orthographic camera" if not D else
+                  f"pinhole camera {D:g} statures away, its focal length "
+                  f"{'given in the observation' if cc.get('give_focal') else 'not given'}")
+        side = cfg["bench"].get("split", "bench")
+        clips = "bench clips (held out from every prior)" if side == "bench" else "prior clips (the tuning side)"
         head = (f"Config `{cfg['name']}` (real-data bench): {len(rows)} trials, truth = the joint centres of the "
-                f"bench clips of {', '.join(cfg['bench']['sources'])} (evaluation/data/mocap_split.toml), noise "
+                f"{clips} of {', '.join(cfg['bench']['sources'])} (evaluation/data/mocap_split.toml), {camera}, noise "
                 f"{cfg['observation']['noise_px']} px at {cfg['bench']['person_px']:.0f} px per stature, elevation "
-                f"{cfg['camera']['elevation_deg']} deg, marks within {cfg['parallel']['threshold_deg']} deg, methods "
+                f"{cc['elevation_deg']} deg, marks within {cfg['parallel']['threshold_deg']} deg, methods "
                 f"{', '.join(s0)}; {res['elapsed_s']:.0f} s; version {version_text(res['package_version'])}.")
     pc = res["projection_check"]
     proj = (f"Blender vs numpy projection: {pc['rendered_trials']} rendered trials, max difference "
