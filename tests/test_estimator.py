@@ -421,6 +421,22 @@ def test_cli_single_and_batch(tmp_path):
     assert res[0]["format"] == res[2]["format"] == "anthropose.estimate/1"
 
 
+def test_cli_focal_length(tmp_path):
+    """--focal-px puts the photo's focal length on every observation: the estimate is a pinhole one; without
+    the photo's size, or out of range, it says why."""
+    obs, *_ = synthetic(14)
+    f = tmp_path / "one.json"
+    f.write_text(json.dumps(obs))
+    r = _cli(str(f), "--focal-px", "1500", "--max-hypotheses", "2")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["hypotheses"][0]["camera"]["focal_px"] == 1500.0
+    f.write_text(json.dumps({k: v for k, v in obs.items() if k != "image"}))
+    r = _cli(str(f), "--focal-px", "1500")
+    assert r.returncode == 2 and "needs the photo's size" in r.stderr
+    r = _cli("-", "--focal-px", "0", stdin=json.dumps(obs))
+    assert r.returncode == 1 and "focal length in pixels" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_cli_bad_input(tmp_path):
     r = _cli(str(tmp_path / "missing.json"))
     assert r.returncode == 2 and "cannot read" in r.stderr

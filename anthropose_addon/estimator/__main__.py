@@ -46,6 +46,9 @@ def main(argv=None) -> int:
                    help="with --from: which person of the file (0 = the first; default: the most complete)")
     p.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"),
                    help="with --from mediapipe: the photo's size in pixels, for normalised landmarks")
+    p.add_argument("--focal-px", type=float, default=None, metavar="F",
+                   help="the photo's focal length in pixels (focal_mm / sensor_width_mm x image width): every "
+                        "observation is then seen through that pinhole camera (image.focal_px)")
     a = p.parse_args(argv)
     if not 1 <= a.max_hypotheses <= 1000:
         print("error: --max-hypotheses must be from 1 to 1000", file=sys.stderr)
@@ -73,6 +76,15 @@ def main(argv=None) -> int:
             print(f"error: {a.input} read as {a.source}: {exc}", file=sys.stderr)
             return 1
         print(f"{a.input}: {note}", file=sys.stderr)
+    if a.focal_px is not None:
+        for obs in data if isinstance(data, list) else [data]:
+            if not isinstance(obs, dict):
+                continue   # _one() names what is wrong with it
+            if not isinstance(obs.get("image"), dict):
+                print("error: --focal-px needs the photo's size: the observation has no \"image\" "
+                      "{\"width\": W, \"height\": H} (with --from mediapipe, give --image-size)", file=sys.stderr)
+                return 2
+            obs["image"] = dict(obs["image"], focal_px=a.focal_px)   # range-checked by the parser
     opts = {"method": a.method, "max_hypotheses": a.max_hypotheses}
     status = 0
     if isinstance(data, list):
