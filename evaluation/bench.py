@@ -247,8 +247,9 @@ def make_case(cfg: dict, i: int, lib: BenchLibrary) -> dict:
     Wd, Hd = cc["image"]
     cam = S.centre_camera(P, (Wd, Hd), s)
     D = float(cc["distance_statures"])
+    focal = s * D     # s pixels per stature at the centre, D statures away
     if D > 0:   # a pinhole camera D statures from the person's centre, its axis through the image centre
-        cam = ScaledOrthographic(cam.scale, cam.translation, focal_px=s * D, principal=(Wd / 2.0, Hd / 2.0))
+        cam = ScaledOrthographic(cam.scale, cam.translation, focal_px=focal, principal=(Wd / 2.0, Hd / 2.0))
     uv = cam.project(P)
     tx, ty = (float(v) for v in cam.translation)
     noise_px = float(oc["noise_px"] if not isinstance(oc["noise_px"], list) else oc["noise_px"][c % len(oc["noise_px"])])
@@ -261,7 +262,7 @@ def make_case(cfg: dict, i: int, lib: BenchLibrary) -> dict:
     obs = {"format": "anthropose.observation/1", "image": {"width": Wd, "height": Hd}, "landmarks": clicks,
            "parallel": par, "population": cfg["population"]}
     if D > 0 and cc["give_focal"]:
-        obs["image"]["focal_px"] = s * D     # s pixels per stature at the centre, D statures away
+        obs["image"]["focal_px"] = focal
     return {"index": i, "case": c, "group": group_name(cset, marks), "click_set": cset, "marks": marks,
             "noise_px": noise_px, "source": clip.family, "clip": clip.name, "frame": int(clip.frames[k]),
             "stature_mm": 1000.0 * clip.stature_m, "truth_sites": truth, "own_skeleton": clip.own_skeleton,

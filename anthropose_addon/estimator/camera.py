@@ -85,6 +85,11 @@ class ScaledOrthographic:
         s, _ = self._st(P.ndim)
         return 1.0 / (1.0 - s * P[..., 2] / self.focal_px)
 
+    def _image_plane(self, P):
+        """:meth:`_st`'s ``s`` and ``t`` for ``P`` (..., n, 3), and ``q = s (x, -y)``, its orthographic image offset."""
+        s, t = self._st(P.ndim)
+        return s, t, s[..., None] * (P[..., :2] * np.array([1.0, -1.0]))
+
     def _st(self, ndim):
         """Scale and translation shaped to broadcast against points of ``ndim`` dimensions (..., n, k)."""
         s = self.scale.reshape(self.scale.shape + (1,) * (ndim - 1 - self.scale.ndim))
@@ -104,8 +109,7 @@ class ScaledOrthographic:
         uv : ndarray, shape (..., n, 2)
         """
         P = np.asarray(P, float)
-        s, t = self._st(P.ndim)
-        q = s[..., None] * (P[..., :2] * np.array([1.0, -1.0]))
+        _, t, q = self._image_plane(P)
         if not self.perspective:
             return t + q
         d = self._offset(P.ndim)                     # t - c
@@ -138,8 +142,7 @@ class ScaledOrthographic:
         """d uv / d log s at ``P`` (..., n, 3): ``s m (x, -y) + (t - c + s (x, -y)) m^2 s z / f``
         (``s (x, -y)`` orthographic)."""
         P = np.asarray(P, float)
-        s, _ = self._st(P.ndim)
-        q = s[..., None] * (P[..., :2] * np.array([1.0, -1.0]))
+        s, _, q = self._image_plane(P)
         if not self.perspective:
             return q
         m = self.magnification(P)[..., None]
@@ -162,7 +165,7 @@ class ScaledOrthographic:
         J[..., 0, 0] = s * m
         J[..., 1, 1] = -s * m
         if self.perspective:
-            q = s[..., None] * (P[..., :2] * np.array([1.0, -1.0]))
+            q = self._image_plane(P)[2]
             J[..., :, 2] = (self._offset(P.ndim) + q) * (m * m * s / self.focal_px)[..., None]
         return J
 
