@@ -152,8 +152,9 @@ SITE_DEFINITIONS: dict[str, str] = {
 #: The waist, the head pivot, the knuckles and the toe tips are vague too, and weighing them down helped the bench
 #: with every site clicked (docs/solver.md), but the warm re-solves then lost their footing: with the waist and
 #: head pivot a 5 px wrist drag changed the clavicle's length by 6 % (the rig jumped on release); with the knuckles
-#: and toes a warm flip of both forearms left one in the image plane.  Left at 0 until the warm re-solve holds
-#: the lengths the artist did not touch.
+#: and toes a warm flip of both forearms left one in the image plane (since objective.FORCED_MARGIN it does not,
+#: but on the bench they then gained nothing).  Left at 0 until the warm re-solve holds the lengths the artist did
+#: not touch.
 SITE_DEFINITION_SD: dict[str, float] = {"sp": 0.045}
 
 for _s in SITES:
