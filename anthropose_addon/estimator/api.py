@@ -27,7 +27,14 @@ from .limits import joint_limits
 from .methods import METHODS, policy
 from .objective import definition_weights
 
-__all__ = ["estimate", "check_options", "METHODS", "MIN_SITES"]
+__all__ = ["estimate", "check_options", "METHODS", "MIN_SITES", "REFERENCE_HEIGHT_PX"]
+
+#: The solver works on the photo rescaled so that the person is this many pixels tall (Taylor's minimum
+#: scale, :func:`.step3_initial_poses.initial_scale`): its weights, robust loss and rank terms are in pixels,
+#: fitted on the bench's 400 px people.  Without it the same clicks on a 4x larger photo (a 1600 px person,
+#: a phone photo) gave another answer: bench, 100 cases x 4 groups, LSP top-1 3.08 -> 4.09 % of stature,
+#: worse than flat 4 -> 21 %.
+REFERENCE_HEIGHT_PX = 400.0
 
 
 class _SingleThreadBLAS:
@@ -151,22 +158,23 @@ def _check_geometry(obs: Observation, warnings):
     # error tells, and estimate() warns when it is large.
 
 
-def _hypothesis_dict(h: so.Hypothesis, rank: int, stats, prob) -> dict:
+def _hypothesis_dict(h: so.Hypothesis, rank: int, stats, prob, k: float = 1.0) -> dict:
+    """One hypothesis as JSON; the pixel quantities back at the photo's resolution (``prob`` is ``k`` times it)."""
     S = float(sk.model_stature(h.lengths))
     L = h.lengths / S
     P = h.sites / S
     out = {
-        "rank": rank, "cost": h.cost, "rms_px": h.rms_px,
+        "rank": rank, "cost": h.cost / k ** 2, "rms_px": h.rms_px / k,
         "sites": {s: [float(v) for v in P[i]] for i, s in enumerate(sk.SITES)},
         "lengths": {s: float(L[i]) for i, s in enumerate(sk.SEGMENT_NAMES)},
         "ratios": {n: ln.ratio_value(L, num, den) for n, num, den in zip(stats.names, stats.numerators, stats.denominators)},
         "angles": {}, "frames": {}, "depth": {},
-        "camera": {"scale": h.scale * S, "translation": [float(v) for v in h.translation],
+        "camera": {"scale": h.scale * S / k, "translation": [float(v) / k for v in h.translation],
                    "rotation": h.root.tolist()},
     }
     if math.isfinite(prob.focal_px):
-        out["camera"]["focal_px"] = float(prob.focal_px)
-        out["camera"]["principal"] = [float(v) for v in prob.principal]
+        out["camera"]["focal_px"] = float(prob.focal_px) / k
+        out["camera"]["principal"] = [float(v) / k for v in prob.principal]
     th = np.degrees(h.angles)
     k = 0
     for j in sk.JOINTS:
@@ -181,7 +189,9 @@ def _hypothesis_dict(h: so.Hypothesis, rank: int, stats, prob) -> dict:
     return out
 
 
-def _solve(prob, obs, o, s0):
+def _solve(prob, obs, o, s0, k=1.0):
+    """Steps 3-4, or the warm re-solve from ``o["warm_start"]`` (a hypothesis at the photo's resolution;
+    ``prob`` is ``k`` times it)."""
     warm = o["warm_start"]
     prob_lengths0 = prob.lengths0
     if warm is not None:
@@ -194,7 +204,7 @@ def _solve(prob, obs, o, s0):
         # Re-solve around the previous body: its lengths become the reference (the bounds, bands and
         # prior are absolute, so nothing else changes).
         prob = dataclasses.replace(prob, lengths0=L)
-        x, R = s4.warm_vector(prob, warm)
+        x, R = s4.warm_vector(prob, _rescaled_hypothesis(warm, k))
         h = so.warm_solve(prob, x, R, max_iter=o["warm_iter"],
                           flip_chain_edges=s4.flip_edges(prob, x, R, tuple(obs.depth)))
         if all(h.depth_sign(seg) == sign for seg, sign in obs.depth.items()):
@@ -205,6 +215,18 @@ def _solve(prob, obs, o, s0):
     pol = policy(o["method"])
     return so.solve(prob, s0, max_hypotheses=o["max_hypotheses"], max_candidates=o["max_candidates"],
                     optimise=pol.optimise, free_lengths=pol.optimise, max_iter=o["max_iter"])
+
+
+def _rescaled_hypothesis(hyp: dict, k: float) -> dict:
+    """A hypothesis dict whose camera scale and translation are ``k`` times (a shallow copy).  Anything
+    malformed is passed on as it is, for :func:`.step4_minimise.warm_vector` to name."""
+    def number(v):
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+    cam = hyp.get("camera") if isinstance(hyp, dict) else None
+    if not (isinstance(cam, dict) and number(cam.get("scale")) and isinstance(cam.get("translation"), (list, tuple))
+            and all(number(v) for v in cam["translation"])):
+        return hyp
+    return {**hyp, "camera": {**cam, "scale": cam["scale"] * k, "translation": [v * k for v in cam["translation"]]}}
 
 
 def estimate(observation, **options) -> dict:
@@ -249,16 +271,19 @@ def estimate(observation, **options) -> dict:
     prob, cover, stats, cadre = _build_problem(obs, o, warnings)
     pol = policy(o["method"])
     s0, s_min = so.initial_scale(prob, obs.parallel)
+    # to the reference resolution (and back in _hypothesis_dict)
+    k = REFERENCE_HEIGHT_PX / s_min if math.isfinite(s_min) and s_min > 0 else 1.0
+    prob, s0, s_min = prob.rescaled(k), s0 * k, REFERENCE_HEIGHT_PX
     if pol.minimum_scale:
         s0 = s_min
     if pol.priors:
         prob.robust_px = s4.ROBUST_FRACTION * s0     # s0: the person's height in pixels, roughly
         prob.site_weight = definition_weights(prob.sites, s4.ROBUST_FRACTION)
     with _SingleThreadBLAS():
-        hyps = _solve(prob, obs, o, s0)
+        hyps = _solve(prob, obs, o, s0, k)
     if not hyps or not all(np.all(np.isfinite(h.sites)) for h in hyps):
         raise AnthroposeError("the solver did not converge to a finite pose; check the landmarks for swapped sides")
-    out_h = [_hypothesis_dict(h, r, stats, prob) for r, h in enumerate(hyps)]
+    out_h = [_hypothesis_dict(h, r, stats, prob, k) for r, h in enumerate(hyps)]
     best = out_h[0]
     for seg, sign in obs.depth.items():
         want = "toward" if sign > 0 else "away"

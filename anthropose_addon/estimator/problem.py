@@ -7,6 +7,7 @@ laid out as :data:`.layout.LAYOUT`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -81,6 +82,16 @@ class Problem:
     focal_px: float = math.inf
     #: The pinhole camera's principal point, pixels (the photo's centre; None: through the body's origin).
     principal: np.ndarray = None
+
+    def rescaled(self, k: float) -> "Problem":
+        """The same problem on a photo ``k`` times the size: clicks, focal length and principal point times ``k``.
+
+        The 3D answer does not change (the camera's scale and translation scale by ``k``); the solver's
+        pixel-unit weights then act at the resolution they were fitted at (``api.REFERENCE_HEIGHT_PX``).
+        """
+        return dataclasses.replace(self, uv=self.uv * k, focal_px=self.focal_px * k,
+                                   principal=None if self.principal is None else np.asarray(self.principal) * k,
+                                   robust_px=self.robust_px * k)
 
     def camera(self, s, t):
         """The camera of scale(s) ``s`` and translation(s) ``t`` (the pinhole one with a focal length)."""
