@@ -161,8 +161,9 @@ def _zoomed(obs, k):
 
 @pytest.mark.parametrize("focal", [None, 1400.0])
 def test_the_same_photo_at_another_resolution_gives_the_same_body(focal):
-    """The solver works at the reference resolution (api.REFERENCE_HEIGHT_PX): the same clicks on a photo 4x
-    the size give the same 3D body, and the camera, the RMS and a warm re-solve scale with the photo."""
+    """A person taller than api.REFERENCE_HEIGHT_PX is solved at that height: the same clicks on a photo 4x the
+    size (a 500 px person, then 2000 px) give the same 3D body, and the camera, the RMS and a warm re-solve
+    scale with the photo."""
     obs = synthetic(103, noise=1.0)[0]
     if focal:
         obs["image"]["focal_px"] = focal

@@ -29,11 +29,12 @@ from .objective import definition_weights
 
 __all__ = ["estimate", "check_options", "METHODS", "MIN_SITES", "REFERENCE_HEIGHT_PX"]
 
-#: The solver works on the photo rescaled so that the person is this many pixels tall (Taylor's minimum
-#: scale, :func:`.step3_initial_poses.initial_scale`): its weights, robust loss and rank terms are in pixels,
-#: fitted on the bench's 400 px people.  Without it the same clicks on a 4x larger photo (a 1600 px person,
-#: a phone photo) gave another answer: bench, 100 cases x 4 groups, LSP top-1 3.08 -> 4.09 % of stature,
-#: worse than flat 4 -> 21 %.
+#: A person taller than this many pixels (Taylor's minimum scale, :func:`.step3_initial_poses.initial_scale`)
+#: is solved on the photo shrunk to it: the solver's weights and rank terms are in pixels, fitted on the bench's
+#: 400 px people, and a large person's clicks are off by a share of their size (where a joint centre is), not by
+#: a pixel.  Without it a 4x larger photo of the same clicks (a 1600 px person, a phone photo) gave another
+#: answer: bench, 100 cases x 4 groups, LSP top-1 3.08 -> 4.09 % of stature, worse than flat 4 -> 21 %.  A
+#: smaller person is not magnified: a click is not more precise than a pixel or so however small the person.
 REFERENCE_HEIGHT_PX = 400.0
 
 
@@ -271,9 +272,9 @@ def estimate(observation, **options) -> dict:
     prob, cover, stats, cadre = _build_problem(obs, o, warnings)
     pol = policy(o["method"])
     s0, s_min = so.initial_scale(prob, obs.parallel)
-    # to the reference resolution (and back in _hypothesis_dict)
-    k = REFERENCE_HEIGHT_PX / s_min if math.isfinite(s_min) and s_min > 0 else 1.0
-    prob, s0, s_min = prob.rescaled(k), s0 * k, REFERENCE_HEIGHT_PX
+    # a large person's photo shrunk to the reference resolution (and the camera back in _hypothesis_dict)
+    k = REFERENCE_HEIGHT_PX / s_min if math.isfinite(s_min) and s_min > REFERENCE_HEIGHT_PX else 1.0
+    prob, s0, s_min = prob.rescaled(k), s0 * k, s_min * k
     if pol.minimum_scale:
         s0 = s_min
     if pol.priors:
