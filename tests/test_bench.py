@@ -310,3 +310,25 @@ def test_a_pinhole_bench_case_carries_perspective_and_its_focal(shared_dir):
     near = max(t["uv_true"], key=lambda s: T[s][2])
     assert T[near][2] > 0.05
     assert np.linalg.norm(np.asarray(t["uv_true"][near]) - c) > np.linalg.norm(np.asarray(o["uv_true"][near]) - c)
+
+
+def test_the_zoomed_bench_is_the_bench_at_four_times_the_pixels(shared_dir):
+    """render_configs/bench-zoom.toml is bench.toml's cases on a 4x photo (clicks, image and noise x4, the same
+    marks), and the estimate gives a case there the body it gives the case at 2x (a person over
+    api.REFERENCE_HEIGHT_PX is solved at that height; at 1x, under it, the bench's own pixels are used)."""
+    from anthropose_addon.estimator import estimate
+    from evaluation.bench import make_case
+    from evaluation.trial import Context
+    a = load_config(REPO / "render_configs" / "bench.toml")
+    b = load_config(REPO / "render_configs" / "bench-zoom.toml")
+    ta, tb = make_case(a, 5, Context(a).bench), make_case(b, 5, Context(b).bench)
+    oa, ob = ta["observation"], tb["observation"]
+    assert ob["image"] == {"width": 4 * oa["image"]["width"], "height": 4 * oa["image"]["height"]}
+    assert oa["parallel"] == ob["parallel"]
+    for s, (u, v) in oa["landmarks"].items():
+        assert ob["landmarks"][s] == pytest.approx([4 * u, 4 * v], abs=1e-9)
+    zoomed = dict(oa, landmarks=ob["landmarks"], image=ob["image"])
+    oa = dict(oa, landmarks={s: [u * 2.0, v * 2.0] for s, (u, v) in oa["landmarks"].items()},
+              image={"width": 2 * oa["image"]["width"], "height": 2 * oa["image"]["height"]})
+    ha, hb = estimate(oa, max_hypotheses=2)["hypotheses"][0], estimate(zoomed, max_hypotheses=2)["hypotheses"][0]
+    assert np.allclose([ha["sites"][s] for s in sk.SITES], [hb["sites"][s] for s in sk.SITES], atol=1e-6)
