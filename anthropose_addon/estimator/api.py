@@ -177,10 +177,10 @@ def _hypothesis_dict(h: so.Hypothesis, rank: int, stats, prob, k: float = 1.0) -
         out["camera"]["focal_px"] = float(prob.focal_px) / k
         out["camera"]["principal"] = [float(v) / k for v in prob.principal]
     th = np.degrees(h.angles)
-    k = 0
+    a = 0   # the joint's first angle
     for j in sk.JOINTS:
-        out["angles"][j.id] = [float(v) for v in th[k:k + len(j.dofs)]]
-        k += len(j.dofs)
+        out["angles"][j.id] = [float(v) for v in th[a:a + len(j.dofs)]]
+        a += len(j.dofs)
     for i, seg in enumerate(sk.SEGMENTS):
         out["frames"][seg.id] = h.frames[i].tolist()
         d = P[KIN.distal[i]] - P[KIN.proximal[i]]
