@@ -327,8 +327,7 @@ def test_the_zoomed_bench_is_the_bench_at_four_times_the_pixels(shared_dir):
     assert oa["parallel"] == ob["parallel"]
     for s, (u, v) in oa["landmarks"].items():
         assert ob["landmarks"][s] == pytest.approx([4 * u, 4 * v], abs=1e-9)
-    zoomed = dict(oa, landmarks=ob["landmarks"], image=ob["image"])
-    oa = dict(oa, landmarks={s: [u * 2.0, v * 2.0] for s, (u, v) in oa["landmarks"].items()},
-              image={"width": 2 * oa["image"]["width"], "height": 2 * oa["image"]["height"]})
-    ha, hb = estimate(oa, max_hypotheses=2)["hypotheses"][0], estimate(zoomed, max_hypotheses=2)["hypotheses"][0]
+    twice = dict(oa, landmarks={s: [2.0 * u, 2.0 * v] for s, (u, v) in oa["landmarks"].items()},
+                 image={"width": 2 * oa["image"]["width"], "height": 2 * oa["image"]["height"]})
+    ha, hb = estimate(twice, max_hypotheses=2)["hypotheses"][0], estimate(ob, max_hypotheses=2)["hypotheses"][0]
     assert np.allclose([ha["sites"][s] for s in sk.SITES], [hb["sites"][s] for s in sk.SITES], atol=1e-6)
