@@ -206,8 +206,9 @@ def camera_params(hypothesis: dict, width: int, height: int, stature_m: float) -
     cam = ScaledOrthographic.from_dict(hypothesis["camera"])
     # the camera-frame point seen at the image centre is where the Blender camera sits (x, z)
     x, y = cam.unproject([width / 2.0, height / 2.0])
+    g = ground_offset(hypothesis["sites"])
     cx = float(x) * stature_m
-    cz = (float(y) + ground_offset(hypothesis["sites"])) * stature_m
+    cz = (float(y) + g) * stature_m
     out = {"type": "ORTHO", "location": (cx, -10.0 * stature_m, cz), "rotation_euler": (math.pi / 2, 0.0, 0.0),
            "clip_end": 40.0 * stature_m, "resolution": (int(width), int(height))}
     if cam.perspective:
@@ -216,7 +217,7 @@ def camera_params(hypothesis: dict, width: int, height: int, stature_m: float) -
         ax = (c - cam.translation) / float(cam.scale) * np.array([1.0, -1.0])
         out.update(type="PERSP", lens=cam.focal_px * SENSOR_MM / max(width, height),
                    location=(float(ax[0]) * stature_m, -cam.focal_px / float(cam.scale) * stature_m,
-                             (float(ax[1]) + ground_offset(hypothesis["sites"])) * stature_m),
+                             (float(ax[1]) + g) * stature_m),
                    shift=((c[0] - width / 2.0) / max(width, height), (height / 2.0 - c[1]) / max(width, height)))
     else:
         out["ortho_scale"] = max(width, height) * stature_m / float(cam.scale)
