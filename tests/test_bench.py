@@ -331,3 +331,20 @@ def test_the_zoomed_bench_is_the_bench_at_four_times_the_pixels(shared_dir):
                  image={"width": 2 * oa["image"]["width"], "height": 2 * oa["image"]["height"]})
     ha, hb = estimate(twice, max_hypotheses=2)["hypotheses"][0], estimate(ob, max_hypotheses=2)["hypotheses"][0]
     assert np.allclose([ha["sites"][s] for s in sk.SITES], [hb["sites"][s] for s in sk.SITES], atol=1e-6)
+
+
+def test_a_drag_of_nothing_leaves_a_bench_person_where_they_are(shared_dir):
+    """Real motion (the bench's first 12 cases): re-solving the cold best's own clicks warm, as the add-on's drag
+    does, moves no site by more than 1 % of stature.  Before the drag's anchor (step4_minimise.DRAG_ANCHOR),
+    about half of the bench's cases moved more (20 of the first 40)."""
+    from anthropose_addon.estimator import estimate
+    from evaluation.bench import make_case
+    from evaluation.trial import Context
+    cfg = load_config(REPO / "render_configs" / "bench.toml")
+    ctx = Context(cfg)
+    for i in range(12):
+        obs = make_case(cfg, i, ctx.bench)["observation"]
+        best = estimate(obs)["hypotheses"][0]
+        h = estimate(obs, warm_start=best)["hypotheses"][0]
+        moved = max(np.linalg.norm(np.subtract(h["sites"][s], best["sites"][s])) for s in sk.SITES)
+        assert moved < 0.01, (i, moved)

@@ -266,23 +266,85 @@ def _warm_only(monkeypatch):
     monkeypatch.setattr(so, "solve", cold)
 
 
-def test_warm_re_solve_of_an_unchanged_observation_does_not_get_worse(flip_case):
-    """The drag's re-solve from the cold solve's best, with nothing moved, never raises the cost (it used to drift
-    to least depth's optimum: forearms and clavicles 12 % shorter, the cost doubled).  It does not always stay
-    put: the cold answer is not a fixed point of the drag's objective, and on 12 synthetic photos (seeds 10-21)
-    8 moved a site by more than 1 % of stature, always to a lower cost (5 of 12 before the reference
-    resolution, api.REFERENCE_HEIGHT_PX).  Settling the cold answer by that re-solve cost the bench 0.2-0.6 points
-    of top-1, so it is not done: docs/solver.md."""
+def _moved(a, b, sites=None):
+    """Largest 3D displacement of a site between two hypotheses (statures)."""
+    return max(np.linalg.norm(np.subtract(a["sites"][x], b["sites"][x])) for x in (sites or a["sites"]))
+
+
+@pytest.fixture(scope="module")
+def twelve_photos():
+    """Synthetic photos (seeds 10-21) and each one's cold best."""
+    out = []
+    for seed in range(10, 22):
+        obs, *_ = synthetic(seed)
+        out.append((seed, obs, estimate(obs)["hypotheses"][0]))
+    return out
+
+
+def test_a_drag_of_nothing_leaves_the_rig_where_it_is(twelve_photos):
+    """The drag's re-solve from the cold solve's best, with nothing moved, keeps every site within 1.5 % of stature
+    and never fits worse.  Without the drag's anchor (step4_minimise.DRAG_ANCHOR) it walked along the cold
+    answer's flat valley of lengths against depth: 8 of these 12 photos moved a site by more than 1 %.  Now the
+    most is 1.06 % (seed 20): the cold solve's last fit stops at its iteration budget, and the re-solve goes on
+    fitting the clicks in the image (cost 61 -> 45 px^2), which the anchor, on depth only, allows."""
+    for seed, obs, best in twelve_photos:
+        h = estimate(obs, warm_start=best)["hypotheses"][0]
+        assert _moved(h, best) < 0.015, seed
+        assert h["cost"] <= 1.05 * best["cost"] + 1.0, seed
+        assert h["rms_px"] <= best["rms_px"] + 0.1, seed
+
+
+def test_a_dragged_wrist_follows_the_mouse(twelve_photos):
+    """A wrist dragged 9 px: the re-solve lands it near the new click (median 1.6 px over the 12 photos; some
+    cannot reach it within the length bounds, and neither does a cold solve of the moved clicks there)."""
+    from anthropose_addon.estimator.camera import ScaledOrthographic
+    misses = []
+    for seed, obs, best in twelve_photos:
+        moved = copy.deepcopy(obs)
+        click = moved["landmarks"]["lw"] = [obs["landmarks"]["lw"][0] + 8.0, obs["landmarks"]["lw"][1] - 4.0]
+        h = estimate(moved, warm_start=best)["hypotheses"][0]
+        cam = ScaledOrthographic.from_dict(h["camera"])
+        misses.append(np.linalg.norm(cam.project(np.array([h["sites"]["lw"]]))[0] - click))
+    assert np.median(misses) < 2.0, misses
+
+
+def test_each_hypothesis_gives_each_clicks_residual_and_a_drag_is_told_by_them(flip_case):
+    """``residuals_px``: a clicked site's projection minus its click, photo pixels; their RMS is ``rms_px``.  A
+    warm re-solve reads from them which clicks moved since its hypothesis was solved (the limb a drag frees)."""
+    from anthropose_addon.estimator import api
+    from anthropose_addon.estimator.camera import ScaledOrthographic
+    from anthropose_addon.estimator.formats import parse_observation
     obs, best = flip_case
-    h = estimate(obs, warm_start=best)["hypotheses"][0]
-    assert h["cost"] <= 1.05 * best["cost"] + 1.0
-    assert h["rms_px"] <= best["rms_px"] + 0.1
+    res = best["residuals_px"]
+    assert sorted(res) == sorted(obs["landmarks"])
+    cam = ScaledOrthographic.from_dict(best["camera"])
+    for site, (u, v) in obs["landmarks"].items():
+        assert cam.project(np.array([best["sites"][site]]))[0] - [u, v] == pytest.approx(res[site], abs=1e-9)
+    assert math.sqrt(np.mean([du * du + dv * dv for du, dv in res.values()])) == pytest.approx(best["rms_px"], rel=1e-6)
+    assert api._moved_sites(parse_observation(obs), best) == ()
+    moved = copy.deepcopy(obs)
+    moved["landmarks"]["rk"][1] += 2.0
+    assert api._moved_sites(parse_observation(moved), best) == ("rk",)
+    assert api._moved_sites(parse_observation(obs), {k: v for k, v in best.items() if k != "residuals_px"}) == ()
+    with pytest.raises(AnthroposeError, match="residuals_px must map sites"):
+        estimate(moved, warm_start=dict(best, residuals_px={"rk": "far"}))
+
+
+def test_an_anchor_needs_a_warm_start_and_must_be_a_hypothesis(flip_case):
+    obs, best = flip_case
+    with pytest.raises(AnthroposeError, match="pass warm_start as well"):
+        estimate(obs, anchor=best)
+    with pytest.raises(AnthroposeError, match="anchor must be a hypothesis"):
+        estimate(obs, warm_start=best, anchor=[1, 2])
+    with pytest.raises(AnthroposeError, match="warm_start is not a hypothesis"):
+        estimate(obs, warm_start=best, anchor={"camera": {}})
 
 
 def test_a_live_drag_converges_to_the_full_re_solve(flip_case):
-    """The add-on's drag: a few iterations per mouse move, each from the last pose, then the full re-solve on
-    release.  A wrist dragged 6 px in 6 moves ends where one full re-solve of the final clicks ends, and each
-    live update already lands the wrist near its click."""
+    """The add-on's drag: a few iterations per mouse move, each from the last pose and anchored at the pose the drag
+    started from, then the full re-solve on release.  A wrist dragged 6 px in 6 moves ends where one full re-solve
+    of the final clicks ends (0.1-0.5 % of stature apart on seeds 10-21; anchored at each move's own start instead,
+    up to 2.7 %), and each live update already lands the wrist near its click."""
     from anthropose_addon.estimator.camera import ScaledOrthographic
     from anthropose_addon.estimator.step4_minimise import LIVE_ITER
     obs, best = flip_case
@@ -292,13 +354,12 @@ def test_a_live_drag_converges_to_the_full_re_solve(flip_case):
     for k in range(1, 7):
         o = copy.deepcopy(obs)
         o["landmarks"][site] = [u0 + k, v0 - 0.5 * k]
-        h = estimate(o, warm_start=h, warm_iter=LIVE_ITER)["hypotheses"][0]
+        h = estimate(o, warm_start=h, warm_iter=LIVE_ITER, anchor=best)["hypotheses"][0]
         cam = ScaledOrthographic.from_dict(h["camera"])
         assert np.linalg.norm(cam.project(np.array([h["sites"][site]]))[0] - o["landmarks"][site]) < 4.0, k
-    released = estimate(o, warm_start=h)["hypotheses"][0]
+    released = estimate(o, warm_start=h, anchor=best)["hypotheses"][0]
     full = estimate(o, warm_start=best)["hypotheses"][0]
-    gap = max(np.linalg.norm(np.subtract(released["sites"][x], full["sites"][x])) for x in full["sites"])
-    assert gap < 0.01                                   # 1 % of stature
+    assert _moved(released, full) < 0.01                # 1 % of stature
     assert released["rms_px"] <= full["rms_px"] + 0.2
 
 

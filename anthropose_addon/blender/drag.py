@@ -11,7 +11,9 @@ last good pose and the landmark still goes where the artist put it.
 
 A mouse move's re-solve takes :data:`LIVE_ITER` iterations from the last pose (each move starts where the
 previous one ended, so the rig converges as the drag goes on); the release re-solves with the full budget,
-so the pose kept is the converged one.
+so the pose kept is the converged one.  Every re-solve of one drag stays near the pose the drag started
+from (the estimator's ``anchor``): what the artist did not drag stays put, and a drag in many moves ends
+where one re-solve of the final clicks would.
 
 Throttling: Blender keeps only the newest of the mouse moves queued while a
 re-solve runs (the older ones become ``INBETWEEN_MOUSEMOVE``, which the modal
@@ -53,6 +55,7 @@ class LiveDrag:
         self.site = site
         self.max_hypotheses = max_hypotheses
         self.hyp = hyp                      # the last good pose: the next warm start
+        self.start = hyp                    # the pose before the drag: every re-solve stays near it
         self.est = None                     # the estimate of the last good re-solve (None: none yet)
         rms0 = float(hyp.get("rms_px", 0.0))
         self.rms_limit = max(RMS_FACTOR * rms0, rms0 + RMS_JUMP_PX)
@@ -81,7 +84,8 @@ class LiveDrag:
         t0 = time.perf_counter()
         try:
             est = state.run_estimator(state.observation_from_settings(settings), self.max_hypotheses,
-                                      warm_start=self.hyp, warm_iter=LIVE_ITER if live else None)
+                                      warm_start=self.hyp, warm_iter=LIVE_ITER if live else None,
+                                      anchor=self.start)
             h = est["hypotheses"][0]
             rms = float(h["rms_px"])
             if not rms <= self.rms_limit:

@@ -180,11 +180,14 @@ def check_ready(settings) -> formats.Observation:
 
 # --- estimator ------------------------------------------------------------------
 def run_estimator(observation: dict, max_hypotheses: int = 8, warm_start: dict | None = None,
-                  warm_iter: int | None = None) -> dict:
+                  warm_iter: int | None = None, anchor: dict | None = None) -> dict:
     """Call the embedded estimator; AnthroposeError -> UserError.  ``warm_start``: the hypothesis on the
     rig, to re-solve from it (a dragged landmark, a flip) instead of searching from scratch; ``warm_iter``:
-    that re-solve's iterations (None: the estimator's default)."""
+    that re-solve's iterations (None: the estimator's default); ``anchor``: the pose a drag started from,
+    which its re-solves stay near (None: the warm start)."""
     extra = {} if warm_iter is None else {"warm_iter": int(warm_iter)}
+    if anchor is not None:
+        extra["anchor"] = anchor
     try:
         from ..estimator.api import estimate
     except ImportError as e:

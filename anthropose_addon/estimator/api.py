@@ -19,6 +19,7 @@ from . import lengths as ln
 from . import skeleton as sk
 from . import solver as so
 from . import step4_minimise as s4
+from .camera import ScaledOrthographic
 from .errors import AnthroposeError, ObservationError
 from .fileio import first_non_finite
 from .formats import ESTIMATE_FORMAT, MIN_SITES, Observation, parse_observation
@@ -66,7 +67,8 @@ class _SingleThreadBLAS:
         return False
 
 _DEFAULTS = dict(method="paper", max_hypotheses=8, length_sigmas=2.0, ratio_sigmas=2.0,
-                 max_candidates=8, max_iter=40, warm_start=None, warm_iter=30, limit_margin_deg=0.0,
+                 max_candidates=8, max_iter=40, warm_start=None, warm_iter=30, anchor=None,
+                 limit_margin_deg=0.0,
                  proportion_prior=1.0)
 
 
@@ -93,9 +95,12 @@ def _check_options(opts):
         if not (lo <= v <= hi and math.isfinite(v)):  # the range first: math.isfinite overflows on a huge int
             raise AnthroposeError(f"option {k} must be {kind} from {lo} to {hi}, got {v!r}")
         o[k] = int(v) if integer else float(v)
-    if o["warm_start"] is not None and not isinstance(o["warm_start"], dict):
-        raise AnthroposeError("warm_start must be a hypothesis (an object from an estimate's 'hypotheses') or None, "
-                              f"got {type(o['warm_start']).__name__}")
+    for name in ("warm_start", "anchor"):
+        if o[name] is not None and not isinstance(o[name], dict):
+            raise AnthroposeError(f"{name} must be a hypothesis (an object from an estimate's 'hypotheses') or None, "
+                                  f"got {type(o[name]).__name__}")
+    if o["anchor"] is not None and o["warm_start"] is None:
+        raise AnthroposeError("anchor is the pose a warm re-solve stays near: pass warm_start as well")
     return o
 
 
@@ -176,6 +181,8 @@ def _hypothesis_dict(h: so.Hypothesis, rank: int, stats, prob, k: float = 1.0) -
     if math.isfinite(prob.focal_px):
         out["camera"]["focal_px"] = float(prob.focal_px) / k
         out["camera"]["principal"] = [float(v) / k for v in prob.principal]
+    res = (prob.camera(h.scale, h.translation).project(h.sites[prob.obs]) - prob.uv) / k
+    out["residuals_px"] = {s: [float(v) for v in res[i]] for i, s in enumerate(prob.sites)}
     th = np.degrees(h.angles)
     a = 0   # the joint's first angle
     for j in sk.JOINTS:
@@ -206,8 +213,10 @@ def _solve(prob, obs, o, s0, k=1.0):
         # prior are absolute, so nothing else changes).
         prob = dataclasses.replace(prob, lengths0=L)
         x, R = s4.warm_vector(prob, _rescaled_hypothesis(warm, k))
+        anchor = None if o["anchor"] is None else s4.warm_vector(prob, _rescaled_hypothesis(o["anchor"], k))
         h = so.warm_solve(prob, x, R, max_iter=o["warm_iter"],
-                          flip_chain_edges=s4.flip_edges(prob, x, R, tuple(obs.depth)))
+                          flip_chain_edges=s4.flip_edges(prob, x, R, tuple(obs.depth)), anchor=anchor,
+                          moved=_moved_sites(obs, o["anchor"] or warm))
         if all(h.depth_sign(seg) == sign for seg, sign in obs.depth.items()):
             return [h]
         # The mirrored limb was out of reach from the previous pose: search again from scratch with the
@@ -216,6 +225,30 @@ def _solve(prob, obs, o, s0, k=1.0):
     pol = policy(o["method"])
     return so.solve(prob, s0, max_hypotheses=o["max_hypotheses"], max_candidates=o["max_candidates"],
                     optimise=pol.optimise, free_lengths=pol.optimise, max_iter=o["max_iter"])
+
+
+#: A click this far (photo pixels) from where a hypothesis had it has moved (a drag).
+MOVED_PX = 0.5
+
+
+def _moved_sites(obs: Observation, hyp: dict) -> tuple:
+    """Sites clicked now but not, or elsewhere, when ``hyp`` was solved: where a hypothesis's camera shows a
+    site, less its ``residuals_px``, is where it was clicked.  A hypothesis without residuals (an older
+    estimate) moves nothing."""
+    res = hyp.get("residuals_px")
+    if res is None:
+        return ()
+    bad = "warm_start is not a hypothesis of an anthropose.estimate/1: its residuals_px"
+    try:
+        cam = ScaledOrthographic.from_dict(hyp["camera"])
+        names = [s for s in obs.sites if s in res]
+        was = cam.project(np.array([hyp["sites"][s] for s in names], float).reshape(-1, 3)) - np.array(
+            [res[s] for s in names], float).reshape(-1, 2)
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise AnthroposeError(f"{bad} must map sites to [du, dv] pixels ({type(exc).__name__} {exc})") from None
+    now = np.array([obs.landmarks[s] for s in names], float).reshape(-1, 2)
+    moved = {s for s, d in zip(names, np.linalg.norm(now - was, axis=1)) if not d <= MOVED_PX}
+    return tuple(s for s in obs.sites if s in moved or s not in res)
 
 
 def _rescaled_hypothesis(hyp: dict, k: float) -> dict:
@@ -250,6 +283,11 @@ def estimate(observation, **options) -> dict:
     warm_iter : int
         Iterations of that warm re-solve (default 30; the add-on's live
         drag takes a few per mouse move and the full budget on release).
+    anchor : dict, optional
+        With ``warm_start``: the hypothesis whose 3D sites a drag's re-solve
+        stays near (default the warm start itself).  The add-on passes the
+        pose a drag started from, so every move of one drag solves the same
+        problem and the release lands where one re-solve would.
     length_sigmas, ratio_sigmas : float
         Widths of the length bounds and covering-ratio bands, in population
         standard deviations around the initial estimate (default 2).

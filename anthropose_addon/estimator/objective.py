@@ -368,6 +368,32 @@ class AnglePriorBlock:
         return Rows(r, diag=(LAYOUT.theta, np.broadcast_to(self.weights, (ev.B, N_DOF))))
 
 
+class AnchorBlock:
+    """A drag's re-solve held near the depths it starts from (beyond the paper): rows ``w (z(x) - z0)``, every
+    site's change of depth weighted per site (pixels of cost per model unit).
+
+    The cold answer lies in a flat valley of lengths against depth; without this pull a re-solve of clicks the
+    artist barely moved walked along it and the rig jumped.  Only depth is held: in the image the clicks hold
+    the sites, and a pull there too kept a dragged wrist from its click (docs/solver.md, "a drag stays where
+    it starts").
+    """
+
+    name = "anchor"
+
+    def __init__(self, z0, w):
+        self.z0, self.w = z0, w
+        self.sites = np.arange(len(sk.SITES))
+        self.size = len(sk.SITES)
+
+    def rows(self, ev):
+        r = self.w * (ev.P[:, :, 2] - self.z0[ev.lanes])
+        if not ev.jac:
+            return Rows(r)
+        J = np.zeros((ev.B, self.size, ev.nf))
+        J[:, :, ev.pose_cols] = self.w[:, None] * ev.pose_jacobian(self.sites, 2)
+        return Rows(r, J)
+
+
 class GaugeBlock:
     """The gauge ``mean(u) = 0``: the image fixes only ``s L``, so one global length scale is pinned."""
 
@@ -451,7 +477,7 @@ class Objective:
 
     Blocks, always in this order (those not asked for are absent): ``image``, ``depth`` (Step 3's
     targets), ``forced``, ``limits``, ``length_bounds``, ``pose_prior`` or ``angle_prior``, ``gauge``,
-    ``ratios``, ``signs``, ``least_depth``, ``proportions``.
+    ``ratios``, ``signs``, ``least_depth``, ``proportions``, ``anchor``.
 
     Parameters
     ----------
@@ -470,12 +496,14 @@ class Objective:
         Site pairs ``(i, j)`` and the depth sign each lane keeps on them.
     flat : (ndarray (k,) of int, ndarray (k,) of int, ndarray (k,)), optional
         Site pairs and weights of least depth.
+    anchor : (ndarray (B, 25), ndarray (25,)), optional
+        The depths each lane's sites start at and each site's weight of the pull back to them (a drag's re-solve).
 
     Calling ``objective(X, lanes, free)`` is the protocol of :func:`.lm.levenberg_marquardt`.
     """
 
     def __init__(self, prob: Problem, R_ref, edges=(), targets=None, site_mask=None, pose_prior=None,
-                 angle_prior=None, signs=None, flat=None):
+                 angle_prior=None, signs=None, flat=None, anchor=None):
         self.prob, self.R_ref = prob, R_ref
         b = [ImageBlock(prob, site_mask)]
         if len(edges):
@@ -499,6 +527,8 @@ class Objective:
             b.append(LeastDepthBlock(*flat))
         if prob.proportion_weight > 0 and prob.proportion_whiten is not None:
             b.append(ProportionBlock(prob))
+        if anchor is not None:
+            b.append(AnchorBlock(*anchor))
         self.blocks = b
         self.offsets, k = {}, 0
         for blk in b:

@@ -59,10 +59,14 @@ POLISH_ITER = 15
 #: bench, LSP clicks with marks, 100 cases: the ratio of two marked segments 4.9 -> 3.9 % off, top-1 3D
 #: 3.2 -> 3.4 %.  Without marks it holds least depth's scale (freeing it there: top-1 3.7 -> 4.1 %).
 POLISH_FREE_SCALE = True
-#: LM gain tolerance of a drag's warm re-solve (fraction of the cost).  A 3 px drag is followed in 2-3
-#: iterations; the LM's usual 1e-4 then crept along the flat length valley for the rest of its 30 (cost
-#: 20.6 -> 20.0 px^2 over 28 iterations on a bench observation) and moved lengths the artist did not touch.
-DRAG_TOL = 1e-2
+#: Pull of a drag's re-solve back to the depths its sites start at (:class:`.objective.AnchorBlock`): a site
+#: moved 1 px in depth costs 0.3^2 px^2.  Bench (render_configs/bench.toml), first 40 cases: a re-solve of
+#: unchanged clicks moved a site by more than 1 % of stature in 20 of 40 without it, in 3 with it (none by 3 %);
+#: a wrist dragged 9 px lands 0.4 px from its click, as without it.  0.1-0.2 let 6-18 of 40 move; holding the
+#: image coordinates too kept the wrist 1.4 px short: docs/solver.md ("a drag stays where it starts").  The
+#: LM's usual gain tolerance then serves: a 1 % tolerance, which kept the old drag from creeping along the
+#: valley, stopped a 9 px drag 7 px short of its click on a synthetic photo (seed 11).
+DRAG_ANCHOR = 0.3
 #: Iterations of a drag's live update (``estimate(..., warm_start=h, warm_iter=LIVE_ITER)`` per mouse move, each
 #: from the last pose; the release re-solves with the full budget).  make bench, 3 px drag: benchmarks/README.md.
 LIVE_ITER = 4
@@ -134,7 +138,7 @@ def _least_depth(prob: Problem, least_depth):
 
 
 def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter=60, keep_signs=None,
-           least_depth=True, tol=1e-4):
+           least_depth=True, tol=1e-4, anchor=None):
     """Step 4 (§4.3): minimise the reprojection error subject to the constraints.
 
     Parameters
@@ -147,7 +151,10 @@ def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter
     least_depth : bool
         Least depth on every clicked rigid pair (the parallel marks are held regardless).
     tol : float
-        The LM's gain tolerance (:func:`.lm.levenberg_marquardt`; :data:`DRAG_TOL` for a drag).
+        The LM's gain tolerance (:func:`.lm.levenberg_marquardt`).
+    anchor : (ndarray (25,), ndarray (25,)), optional
+        Depths of the sites (model units, camera frame) that every lane is held near, and each site's weight
+        (pixels per unit; :func:`drag_anchor`).
 
     Returns
     -------
@@ -165,7 +172,8 @@ def refine(prob: Problem, X, R_ref, free_lengths=True, free_scale=True, max_iter
     # A weak pull toward the angles of real movement: it settles what no click observes (wrist
     # pronation, the foot's roll, a straight limb's twist) at natural values instead of zero.
     prior = None if prob.pose_prior_fit <= 0 else (load_pose_prior(), prob.pose_prior_fit)
-    obj = Objective(prob, R_ref, pose_prior=prior, signs=signs, flat=_least_depth(prob, least_depth))
+    held = None if anchor is None else (np.broadcast_to(anchor[0], (len(X), len(anchor[0]))), anchor[1])
+    obj = Objective(prob, R_ref, pose_prior=prior, signs=signs, flat=_least_depth(prob, least_depth), anchor=held)
     return obj.minimise(X, free, max_iter=max_iter, tol=tol)
 
 
@@ -297,13 +305,20 @@ def _within_limits(prob: Problem, X, R_ref):
     return X, np.einsum("bm,bm->b", r, r)
 
 
-def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_chain_edges=None):
+def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_chain_edges=None, anchor=None,
+               moved=()):
     """Re-solve from a previous hypothesis (a dragged landmark, flipped segments).
 
     Parameters
     ----------
     x : ndarray, shape (size,)
     R_ref : ndarray, shape (3, 3)
+    anchor : (ndarray (size,), ndarray (3, 3)), optional
+        A parameter vector and reference rotation whose sites a drag's re-solve stays near: the pose the drag
+        started from, so that a drag in many moves ends where one re-solve of its last clicks would.  Default
+        ``(x, R_ref)``.
+    moved : sequence of str
+        Sites whose clicks moved since the anchor's pose was solved: their limbs are not held.
     flip_chain_edges : (list of Edge, ndarray (k,), int) or a list of them, optional
         Chains to re-fit to new depth targets first (:func:`flip_edges`), the others held where they are.
     """
@@ -331,9 +346,25 @@ def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_cha
         polish = prob.flat_weight > 0
         X = refine(prob, X, R, free_lengths=free_lengths, max_iter=max_iter, keep_signs=keep,
                    free_scale=POLISH_FREE_SCALE and bool(prob.parallel) if polish else True,
-                   least_depth=not polish, tol=DRAG_TOL).x
+                   least_depth=not polish,
+                   anchor=drag_anchor(prob, *((X[0], R[0]) if anchor is None else anchor), moved=moved)).x
         X, cost = _within_limits(prob, X, R)
     return describe(prob, X, R, cost)[0]
+
+
+def drag_anchor(prob: Problem, x, R_ref, moved=()):
+    """The depths a drag's re-solve holds (:class:`.objective.AnchorBlock`): those of the sites at ``x``, each
+    weighed :data:`DRAG_ANCHOR` times the scale, but none on the chain of a ``moved`` site (the limb the artist
+    drags: held, a fast 18 px drag of a foreshortened forearm lagged 4 px behind the mouse).
+
+    Returns
+    -------
+    z0, w : ndarray, shape (25,)
+    """
+    P = pose(prob, x[None], R_ref[None])[1][0]
+    free = {sk.site_chain(n) for n in moved}
+    w = np.array([0.0 if sk.site_chain(n) in free else DRAG_ANCHOR * math.exp(x[LAYOUT.log_scale]) for n in sk.SITES])
+    return P[:, 2], w
 
 
 def flip_edges(prob: Problem, x, R, seg_ids):

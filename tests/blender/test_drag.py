@@ -154,8 +154,8 @@ def test_drag_rig_follows_landmark(estimated, ext, monkeypatch, capsys):
     live_iter = sub(addon, "blender.drag").LIVE_ITER
     h = hyp0
     for obs in observations:
-        h = estimate(obs, warm_start=h, max_hypotheses=8, warm_iter=live_iter)["hypotheses"][0]
-    h = estimate(observations[-1], warm_start=h, max_hypotheses=8)["hypotheses"][0]
+        h = estimate(obs, warm_start=h, max_hypotheses=8, warm_iter=live_iter, anchor=hyp0)["hypotheses"][0]
+    h = estimate(observations[-1], warm_start=h, max_hypotheses=8, anchor=hyp0)["hypotheses"][0]
     shown = api.current_hypothesis(s)
     for key in ("sites", "frames", "lengths"):
         assert np.allclose(np.array(list(shown[key].values())), np.array(list(h[key].values())), atol=1e-9), key
