@@ -76,7 +76,16 @@ class JacobianPlan:
         self.qa = np.flatnonzero((q >= 3) & (q < 3 + N_DOF))
         self.ql = np.flatnonzero(q >= 3 + N_DOF)
         self.q_root, self.q_dof, self.q_type = q[self.qr], q[self.qa] - 3, q[self.ql] - 3 - N_DOF
-        self.dof_mask = KIN.dof_moved[np.ix_(self.q_dof, self.S)][None, :, :, None].astype(float)
+        # the (site, free angle) pairs where the angle moves the site (an eighth of them): only those are computed,
+        # into the flat (|S| 3 |q|) layout of the sites' Jacobian
+        ps, pa = np.nonzero(KIN.dof_moved[np.ix_(self.q_dof, self.S)].T)
+        self.pair_site, self.pair_dof = self.S[ps], self.q_dof[pa]
+        q = self.qa[pa]
+        self.pair_flat = ((ps[:, None] * 3 + np.arange(3)[None, :]) * self.q.size + q[:, None]).ravel()
+        # d(site)/d(log L_type) = the sum of the type's segment vectors on the site's chain: one product of the
+        # segment vectors (B, 3, 22) with this 0/1 table (22, |S| |types|)
+        tss = KIN._type_site_seg[np.ix_(self.q_type, self.S)]                     # (types, S, 22)
+        self.length_table = tss.transpose(2, 1, 0).reshape(tss.shape[2], -1)
 
 
 class Evaluation:
@@ -102,32 +111,39 @@ class Evaluation:
         self._G = self._site_jacobian(root_axes, axes, pivots, plan)
 
     def _site_jacobian(self, root_axes, axes, pivots, plan):
-        """d(sites)/d(free pose parameters), shape (B, |q|, |S|, 3) for the plan's sites S.
+        """d(sites)/d(free pose parameters), shape (B, |S|, 3, |q|) for the plan's sites S (site-major, so that a
+        block's rows are a plain slice of it).
 
         The pose parameters are [root rotation (3), angles (41), log-lengths (13)] (the parameter vector
-        past the camera); only the free ones and the sites some block reads are computed.
+        past the camera); only the free ones and the sites some block reads are computed: a rotation about
+        world axis ``w`` through pivot ``c`` moves site ``p`` by ``w x (p - c)``, a log-length by the segment
+        vectors on the site's chain (:class:`.kinematics.Kinematics`).
         """
         S = plan.S
-        G = np.empty((self.B, plan.q.size, S.size, 3))
+        G = np.zeros((self.B, S.size, 3, plan.q.size))
         if plan.qr.size:
-            G[:, plan.qr] = cross(root_axes[:, plan.q_root, None, :], self.P[:, None, S])
-        if plan.qa.size:
-            G[:, plan.qa] = KIN.angle_jacobian(self.P, axes, pivots, dofs=plan.q_dof, sites=S, mask=plan.dof_mask)
+            G[..., plan.qr] = _cross_columns(root_axes[:, None, plan.q_root], self.P[:, S, None, :])
+        if plan.pair_flat.size:
+            k = plan.pair_dof
+            w = cross(axes[:, k], self.P[:, plan.pair_site] - pivots[:, k])       # (B, pairs, 3)
+            G.reshape(self.B, -1)[:, plan.pair_flat] = w.reshape(self.B, -1)
         if plan.ql.size:
-            G[:, plan.ql] = KIN.log_length_jacobian(self.L, self.R, types=plan.q_type, sites=S)
+            V = self.L[:, :, None] * np.matmul(self.R, KIN._rest_col)[..., 0]        # segment vectors (B, 22, 3)
+            Gl = np.matmul(V.transpose(0, 2, 1), plan.length_table)                # (B, 3, S types)
+            G[..., plan.ql] = Gl.reshape(self.B, 3, S.size, plan.ql.size).transpose(0, 2, 1, 3)
         return G
 
     def pose_jacobian(self, sites, comp):
         """d(coordinate ``comp`` of ``sites``)/d(free pose parameters), shape (B, len(sites), |free pose|)."""
-        return np.moveaxis(self._G[:, :, self._pos[sites], comp], 1, 2)
+        return self._G[:, self._pos[sites], comp]
 
     def pose_jacobian_xyz(self, sites):
-        """d(x, y, z of ``sites``)/d(free pose parameters), shape (B, |free pose|, len(sites), 3)."""
-        return self._G[:, :, self._pos[sites], :]
+        """d(x, y, z of ``sites``)/d(free pose parameters), shape (B, len(sites), 3, |free pose|)."""
+        return self._G[:, self._pos[sites]]
 
     def pose_jacobian_xy(self, sites):
         """d(x, y of ``sites``)/d(free pose parameters), shape (B, len(sites), 2, |free pose|)."""
-        return self._G[:, :, self._pos[sites], :2].transpose(0, 2, 3, 1)
+        return self._G[:, self._pos[sites], :2]
 
     def length_rows(self, Ju):
         """Dense Jacobian (B, k, p) of rows that depend on the log-lengths only, from ``Ju`` (B, k, 13)."""
@@ -136,6 +152,18 @@ class Evaluation:
         m = cu >= 0
         J[:, :, cu[m]] = Ju[:, :, m]
         return J
+
+
+def _cross_columns(w, d):
+    """``w x d`` for broadcast 3-vectors ``w``, ``d`` (..., q, 3), laid out as (..., 3, q)."""
+    shape = np.broadcast_shapes(w.shape, d.shape)
+    out = np.empty(shape[:-2] + (3, shape[-2]))
+    w0, w1, w2 = w[..., 0], w[..., 1], w[..., 2]
+    d0, d1, d2 = d[..., 0], d[..., 1], d[..., 2]
+    out[..., 0, :] = w1 * d2 - w2 * d1
+    out[..., 1, :] = w2 * d0 - w0 * d2
+    out[..., 2, :] = w0 * d1 - w1 * d0
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -190,25 +218,28 @@ class ImageBlock:
         r = (r_img if wr is None else r_img * wr[..., None]).reshape(B, -1)
         if not ev.jac:
             return Rows(r)
-        J = np.zeros((B, len(o), 2, ev.nf))
+        # the camera's free columns come first in the free parameters, then the pose's (ev.pose_cols)
         c = ev.col
+        Jc = np.zeros((B, len(o), 2, ev.nf - ev.pose_cols.size))
         if c[LAYOUT.log_scale] >= 0:
-            J[:, :, :, c[LAYOUT.log_scale]] = cam.scale_jacobian(ev.P[:, o])
+            Jc[:, :, :, c[LAYOUT.log_scale]] = cam.scale_jacobian(ev.P[:, o])
         dt = cam.translation_jacobian(ev.P[:, o]) if cam.perspective else 1.0
         if c[LAYOUT.tx] >= 0:
-            J[:, :, 0, c[LAYOUT.tx]] = dt
+            Jc[:, :, 0, c[LAYOUT.tx]] = dt
         if c[LAYOUT.ty] >= 0:
-            J[:, :, 1, c[LAYOUT.ty]] = dt
+            Jc[:, :, 1, c[LAYOUT.ty]] = dt
         if cam.perspective:   # d(u, v) = (d uv / d P) dP, depth included
-            J[:, :, :, ev.pose_cols] = np.einsum("bnkc,bqnc->bnkq", cam.point_jacobian(ev.P[:, o]),
-                                                 ev.pose_jacobian_xyz(o))
+            Jp = np.einsum("bnkc,bncq->bnkq", cam.point_jacobian(ev.P[:, o]), ev.pose_jacobian_xyz(o))
         else:                 # the camera is linear: d(u, v) = s (dx, -dy)
-            J[:, :, :, ev.pose_cols] = (ev.s[:, None, None, None] * _FLIP_Y) * ev.pose_jacobian_xy(o)
-        if self.weight is not None:
-            J *= self.weight[None, :, None, None]
+            Jp = (ev.s[:, None, None, None] * _FLIP_Y) * ev.pose_jacobian_xy(o)
+        J = np.concatenate([Jc, Jp], axis=3)
+        f = self.weight[None, :] if self.weight is not None else None     # per-site factor of the rows
+        if wg is not None:
+            f = wg if f is None else f * wg
+        if f is not None:
+            J *= f[:, :, None, None]
         if wg is None:
             return Rows(r, J.reshape(B, self.size, ev.nf))
-        J *= wg[:, :, None, None]
         return Rows(r, J.reshape(B, self.size, ev.nf), r_normal=(r_img * wg[..., None]).reshape(B, -1))
 
 
