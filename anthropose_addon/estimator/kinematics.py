@@ -14,6 +14,8 @@ vector ``L R d``.  No finite differences are needed.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from . import skeleton as sk
@@ -164,8 +166,9 @@ class Kinematics:
         """
         L = np.asarray(lengths, dtype=float)
         B = L.shape[0]
-        Rd = np.concatenate([axis_rotations(self._dof_axis, self._dof_sign * np.asarray(angles, float)),
-                             np.broadcast_to(np.eye(3), (B, 1, 3, 3))], axis=1)   # (B, 42, 3, 3), 41 = identity
+        # (B, 42, 3, 3): slot 41 is the identity (a zero angle), for joints of fewer than three DOFs
+        t = np.concatenate([self._dof_sign * np.asarray(angles, float), np.zeros((B, 1))], axis=1)
+        Rd = axis_rotations(self._dof_axis_pad, t)
         T = self._joint_table                                                       # (J, 3) DOF per position
         pre1 = Rd[:, T[:, 0]]
         pre2 = pre1 @ Rd[:, T[:, 1]]
@@ -194,6 +197,7 @@ class Kinematics:
         ax = np.abs(self.dof_axes)
         self._dof_axis = ax.argmax(axis=1)
         self._dof_sign = self.dof_axes[np.arange(N_DOF), self._dof_axis]
+        self._dof_axis_pad = np.append(self._dof_axis, 0)
         joints = [(a, b) for a, b in dict.fromkeys(s for s in self.seg_dofs if s[1] > s[0])]
         self._joint_table = np.full((len(joints), 3), N_DOF)                      # N_DOF: the identity slot
         self._dof_joint = np.zeros(N_DOF, dtype=int)
@@ -264,21 +268,25 @@ class Kinematics:
 def axis_rotations(axis, angles) -> np.ndarray:
     """Rotations about coordinate axes: ``axis`` (k,) of 0/1/2 (x/y/z), ``angles`` (..., k) -> (..., k, 3, 3).
 
-    The closed form of :func:`rotation_matrix` for the axes every DOF of the skeleton uses.
+    The closed form of :func:`rotation_matrix` for the axes every DOF of the skeleton uses:
+    ``R = E + cos(t) C + sin(t) S`` with constant 0/1 tables per axis.
     """
     t = np.asarray(angles, dtype=float)
-    c, s = np.cos(t), np.sin(t)
-    ax = np.asarray(axis)
-    k = ax.shape[0]
+    E, C, S = _axis_tables(tuple(np.asarray(axis).tolist()))
+    return (E + np.cos(t)[..., None] * C + np.sin(t)[..., None] * S).reshape(t.shape + (3, 3))
+
+
+@functools.lru_cache(maxsize=16)
+def _axis_tables(axis: tuple):
+    """The (k, 9) tables of :func:`axis_rotations`: the fixed axis' 1, the cosines' and the signed sines' places."""
+    ax = np.array(axis, dtype=int)
     i, j, l = ax, (ax + 1) % 3, (ax + 2) % 3
-    M = np.zeros(t.shape + (9,))
-    n = np.arange(k)
-    M[..., n, 3 * i + i] = 1.0
-    M[..., n, 3 * j + j] = c
-    M[..., n, 3 * l + l] = c
-    M[..., n, 3 * j + l] = -s
-    M[..., n, 3 * l + j] = s
-    return M.reshape(t.shape + (3, 3))
+    n = np.arange(ax.size)
+    E, C, S = (np.zeros((ax.size, 9)) for _ in range(3))
+    E[n, 3 * i + i] = 1.0
+    C[n, 3 * j + j] = C[n, 3 * l + l] = 1.0
+    S[n, 3 * j + l], S[n, 3 * l + j] = -1.0, 1.0
+    return E, C, S
 
 
 def cross(a, b):

@@ -68,7 +68,9 @@ def _damped_step(H, g, lam, step_limited, max_step):
     """
     d = np.einsum("bpp->bp", H)
     d = np.maximum(d, 1e-6 * d.max(axis=1, keepdims=True) + 1e-12)
-    A = H + (lam[:, None] * d)[:, :, None] * np.eye(H.shape[1])[None]
+    A = H.copy()
+    i = np.arange(H.shape[1])
+    A[:, i, i] += lam[:, None] * d
     step = -np.linalg.solve(A, g[..., None])[..., 0]
     # Rotations change by at most max_step per step: the model is far from linear beyond.
     if step_limited.any():
