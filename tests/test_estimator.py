@@ -221,11 +221,13 @@ def test_estimate_format_is_complete():
     assert set(h["ratios"]) == set(est["covering_set"])
     R = np.array(h["camera"]["rotation"])
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-9)
-    # the projection formula of docs/formats.md reproduces the clicks
+    # the projection formula of docs/formats.md reproduces the clicks: exactly with their residuals, within 3 px without
     s, (tx, ty) = h["camera"]["scale"], h["camera"]["translation"]
     for site, (u, v) in obs["landmarks"].items():
         x, y, _ = h["sites"][site]
-        assert abs(tx + s * x - u) < 3 and abs(ty - s * y - v) < 3
+        du, dv = h["residuals_px"][site]
+        assert tx + s * x - u == pytest.approx(du, abs=1e-6) and ty - s * y - v == pytest.approx(dv, abs=1e-6)
+        assert abs(du) < 3 and abs(dv) < 3, site
     json.dumps(est)  # JSON-serialisable
 
 
