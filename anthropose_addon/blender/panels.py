@@ -105,6 +105,14 @@ class ANTHROPOSE_PT_hypotheses(_Panel, bpy.types.Panel):
         if 0 <= s.hypothesis_index < len(s.hypotheses):  # the list's column is narrow: the whole sentence here
             item = s.hypotheses[s.hypothesis_index]
             layout.label(text=f"#{item.rank}: {item.summary}" if item.summary else f"#{item.rank}")
+        far = state.farthest_click(state.current_hypothesis(s))
+        if far is not None:   # which click to check or drag, if any
+            site, px, look = far
+            if look:
+                layout.label(text=f"{site} ({skeleton.SITE_DESCRIPTIONS.get(site, site)}) is {px:.0f} px from the "
+                             "rig: check or drag it", icon="ERROR")
+            else:
+                layout.label(text=f"Every click within {px:.1f} px of the rig", icon="CHECKMARK")
         layout.operator("anthropose.export_result", icon="EXPORT")
 
 

@@ -217,6 +217,25 @@ def current_hypothesis(settings):
     return est["hypotheses"][i]
 
 
+#: A click farther than this (photo pixels) from the rig, and than twice the pose's RMS, is worth a second look.
+FAR_CLICK_PX = 4.0
+
+
+def farthest_click(hyp) -> tuple[str, float, bool] | None:
+    """``(site, pixels, worth a look)`` of the click the hypothesis fits worst (from its ``residuals_px``), or
+    None when the hypothesis has none (an estimate made before they were written)."""
+    res = hyp.get("residuals_px") if isinstance(hyp, dict) else None
+    if not isinstance(res, dict) or not res:
+        return None
+    try:
+        px = {site: math.hypot(float(d[0]), float(d[1])) for site, d in res.items()}
+    except (TypeError, ValueError, IndexError):
+        return None
+    site = max(px, key=px.get)
+    rms = float(hyp.get("rms_px", 0.0) or 0.0)
+    return site, px[site], px[site] > max(FAR_CLICK_PX, 2.0 * rms)
+
+
 #: A segment whose direction moved less than this between two hypotheses is "the same" in their comparison.
 SAME_DIRECTION_DEG = 15.0
 

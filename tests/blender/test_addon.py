@@ -508,6 +508,16 @@ def test_panels_draw(empty_scene, addon, tmp_path):
     row = []
     panels.ANTHROPOSE_UL_hypotheses.draw_item(None, None, Recorder(row), None, s.hypotheses[1], None, None, None)
     assert s.hypotheses[1].summary in {kw.get("text") for k, _, kw in row if k == "label"}
+    # the panel says how far the farthest click is from the rig (these clicks are exact: all close) ...
+    far = max(math.hypot(*d) for d in top["residuals_px"].values())
+    assert f"Every click within {far:.1f} px of the rig" in labels
+    # ... and names a click the rig misses (the estimate of the hypothesis on the rig, one residual made large)
+    state = sub(addon, "blender.state")
+    est["hypotheses"][0]["residuals_px"]["lw"] = [30.0, -40.0]
+    s.estimate_json, s.hypothesis_index = json.dumps(est), 0
+    labels = {kw.get("text") for k, _, kw in draw_all() if k == "label"}
+    assert f"lw ({sk.SITE_DESCRIPTIONS['lw']}) is 50 px from the rig: check or drag it" in labels
+    assert state.farthest_click({"rms_px": 1.0}) is None          # an estimate from before residuals_px
 
 
 def test_overlay_geometry_and_gpu(addon):
