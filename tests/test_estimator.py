@@ -297,7 +297,7 @@ def test_a_drag_of_nothing_leaves_the_rig_where_it_is(twelve_photos):
 
 
 def test_a_dragged_wrist_follows_the_mouse(twelve_photos):
-    """A wrist dragged 9 px: the re-solve lands it near the new click (median 1.6 px over the 12 photos; some
+    """A wrist dragged 9 px: the re-solve lands it near the new click (median 1.5 px over the 12 photos; some
     cannot reach it within the length bounds, and neither does a cold solve of the moved clicks there)."""
     from anthropose_addon.estimator.camera import ScaledOrthographic
     misses = []
