@@ -345,7 +345,7 @@ def test_an_anchor_needs_a_warm_start_and_must_be_a_hypothesis(flip_case):
 def test_a_live_drag_converges_to_the_full_re_solve(flip_case):
     """The add-on's drag: a few iterations per mouse move, each from the last pose and anchored at the pose the drag
     started from, then the full re-solve on release.  A wrist dragged 6 px in 6 moves ends where one full re-solve
-    of the final clicks ends (within 0.9 % of stature on 12 of seeds 10-21, 2.4 % on seed 17: the dragged arm is free
+    of the final clicks ends (within 0.9 % of stature on 11 of the 12 seeds 10-21, 2.4 % on seed 17: the dragged arm is free
     in depth; anchored at each move's own start instead, up to 2.7 %), and each live update already lands the wrist
     near its click."""
     from anthropose_addon.estimator.camera import ScaledOrthographic
