@@ -20,8 +20,7 @@ PHASES = (
     ("objective.py", "_evaluate", "  residuals + Jacobian (all blocks)"),
     ("objective.py", "_site_jacobian", "  sites' Jacobian over the free pose parameters"),
     ("kinematics.py", "evaluate_batch", "  forward kinematics"),
-    ("kinematics.py", "angle_jacobian", "  angle Jacobian (cross products)"),
-    ("kinematics.py", "log_length_jacobian", "  length Jacobian"),
+    ("kinematics.py", "log_length_columns", "  length Jacobian (its angle columns are in _site_jacobian)"),
 )
 
 

@@ -323,11 +323,11 @@ def test_each_hypothesis_gives_each_clicks_residual_and_a_drag_is_told_by_them(f
     for site, (u, v) in obs["landmarks"].items():
         assert cam.project(np.array([best["sites"][site]]))[0] - [u, v] == pytest.approx(res[site], abs=1e-9)
     assert math.sqrt(np.mean([du * du + dv * dv for du, dv in res.values()])) == pytest.approx(best["rms_px"], rel=1e-6)
-    assert api._moved_sites(parse_observation(obs), best) == ()
+    assert api._moved_sites(parse_observation(obs), "warm_start", best) == ()
     moved = copy.deepcopy(obs)
     moved["landmarks"]["rk"][1] += 2.0
-    assert api._moved_sites(parse_observation(moved), best) == ("rk",)
-    assert api._moved_sites(parse_observation(obs), {k: v for k, v in best.items() if k != "residuals_px"}) == ()
+    assert api._moved_sites(parse_observation(moved), "warm_start", best) == ("rk",)
+    assert api._moved_sites(parse_observation(obs), "warm_start", {k: v for k, v in best.items() if k != "residuals_px"}) == ()
     with pytest.raises(AnthroposeError, match="residuals_px must map sites"):
         estimate(moved, warm_start=dict(best, residuals_px={"rk": "far"}))
 

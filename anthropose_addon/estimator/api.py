@@ -214,9 +214,10 @@ def _solve(prob, obs, o, s0, k=1.0):
         prob = dataclasses.replace(prob, lengths0=L)
         x, R = s4.warm_vector(prob, _rescaled_hypothesis(warm, k))
         anchor = None if o["anchor"] is None else s4.warm_vector(prob, _rescaled_hypothesis(o["anchor"], k))
+        held = "anchor" if o["anchor"] is not None else "warm_start"      # the pose whose clicks a drag moved
         h = so.warm_solve(prob, x, R, max_iter=o["warm_iter"],
                           flip_chain_edges=s4.flip_edges(prob, x, R, tuple(obs.depth)), anchor=anchor,
-                          moved=_moved_sites(obs, o["anchor"] or warm))
+                          moved=_moved_sites(obs, held, o[held]))
         if all(h.depth_sign(seg) == sign for seg, sign in obs.depth.items()):
             return [h]
         # The mirrored limb was out of reach from the previous pose: search again from scratch with the
@@ -231,14 +232,14 @@ def _solve(prob, obs, o, s0, k=1.0):
 MOVED_PX = 0.5
 
 
-def _moved_sites(obs: Observation, hyp: dict) -> tuple:
+def _moved_sites(obs: Observation, name: str, hyp: dict) -> tuple:
     """Sites clicked now but not, or elsewhere, when ``hyp`` was solved: where a hypothesis's camera shows a
     site, less its ``residuals_px``, is where it was clicked.  A hypothesis without residuals (an older
-    estimate) moves nothing."""
+    estimate) moves nothing.  ``name``: the option ``hyp`` came as, for the error."""
     res = hyp.get("residuals_px")
     if res is None:
         return ()
-    bad = "warm_start is not a hypothesis of an anthropose.estimate/1: its residuals_px"
+    bad = f"{name} is not a hypothesis of an anthropose.estimate/1: its residuals_px"
     try:
         cam = ScaledOrthographic.from_dict(hyp["camera"])
         names = [s for s in obs.sites if s in res]

@@ -177,7 +177,7 @@ class Kinematics:
         for segs, parents in self._levels:
             Rp = root[:, None] if parents is None else R[:, parents]
             R[:, segs] = Rp @ Rj[:, self._seg_joint[segs]]
-        V = L[:, :, None] * np.matmul(R, self._rest_col)[..., 0]                    # segment vectors (B, 22, 3)
+        V = self.segment_vectors(L, R)                                              # (B, 22, 3)
         P = np.matmul(self._site_chain, V)
         if not jacobian:
             return P, R
@@ -222,7 +222,7 @@ class Kinematics:
         self._axis_col = self.dof_axes[:, :, None]
         self._type_site_seg = self.type_matrix[:, None, :] * self.length_moved.T[None, :, :]   # (13, 25, 22)
 
-    def angle_jacobian(self, P, axes, pivots, dofs=None, sites=None, mask=None):
+    def angle_jacobian(self, P, axes, pivots, dofs=None, sites=None):
         """dP/dθ: ``w_k x (p - c_k)`` for downstream sites, zero elsewhere.
 
         Parameters
@@ -231,8 +231,6 @@ class Kinematics:
         axes, pivots : ndarray, shape (B, 41, 3)
         dofs, sites : ndarray of int, optional
             Only these DOFs (default all 41) and sites (default all 25).
-        mask : ndarray, shape (1, len(dofs), len(sites), 1), optional
-            ``dof_moved`` of those DOFs and sites as floats, when the caller keeps it.
 
         Returns
         -------
@@ -241,8 +239,26 @@ class Kinematics:
         k = np.arange(N_DOF) if dofs is None else np.asarray(dofs)
         S = np.arange(N_SITES) if sites is None else np.asarray(sites)
         J = cross(axes[:, k, None, :], P[:, None, S] - pivots[:, k, None, :])
-        J *= self.dof_moved[np.ix_(k, S)][None, :, :, None] if mask is None else mask
+        J *= self.dof_moved[np.ix_(k, S)][None, :, :, None]
         return J
+
+    def segment_vectors(self, lengths, R):
+        """Each segment's vector ``L R d`` (B, 22, 3), from its frame ``R`` (B, 22, 3, 3)."""
+        return np.asarray(lengths)[:, :, None] * np.matmul(R, self._rest_col)[..., 0]
+
+    def length_table(self, types=None, sites=None):
+        """The 0/1 table (22, len(sites) len(types)) of which segment vectors move a site when a length type
+        grows (column ``s len(types) + t``): :meth:`log_length_columns` is one product with it."""
+        t = np.arange(self.n_types) if types is None else np.asarray(types)
+        S = np.arange(N_SITES) if sites is None else np.asarray(sites)
+        tss = self._type_site_seg[np.ix_(t, S)]                                  # (types, sites, 22)
+        return tss.transpose(2, 1, 0).reshape(tss.shape[2], -1)
+
+    def log_length_columns(self, V, table, n_sites):
+        """dP/d(log L_type) site-major, shape (B, n_sites, 3, types), from segment vectors ``V``
+        (:meth:`segment_vectors`) and a :meth:`length_table` of ``n_sites`` sites."""
+        G = np.matmul(np.swapaxes(V, 1, 2), table)                               # (B, 3, sites types)
+        return G.reshape(V.shape[0], 3, n_sites, -1).transpose(0, 2, 1, 3)
 
     def log_length_jacobian(self, lengths, R, types=None, sites=None):
         """dP/d(log L_type), left and right sharing a type.
@@ -258,11 +274,9 @@ class Kinematics:
         -------
         ndarray, shape (B, len(types), len(sites), 3)
         """
-        t = np.arange(self.n_types) if types is None else np.asarray(types)
         S = np.arange(N_SITES) if sites is None else np.asarray(sites)
-        vec = np.asarray(lengths)[:, :, None] * np.matmul(R, self._rest_col)[..., 0]          # (B, 22, 3)
-        # one product with the 0/1 table type x site x segment (which segment vectors of a type reach a site)
-        return np.matmul(self._type_site_seg[np.ix_(t, S)][None], vec[:, None])
+        G = self.log_length_columns(self.segment_vectors(lengths, R), self.length_table(types, S), S.size)
+        return G.transpose(0, 3, 1, 2)
 
 
 def axis_rotations(axis, angles) -> np.ndarray:

@@ -82,10 +82,8 @@ class JacobianPlan:
         self.pair_site, self.pair_dof = self.S[ps], self.q_dof[pa]
         q = self.qa[pa]
         self.pair_flat = ((ps[:, None] * 3 + np.arange(3)[None, :]) * self.q.size + q[:, None]).ravel()
-        # d(site)/d(log L_type) = the sum of the type's segment vectors on the site's chain: one product of the
-        # segment vectors (B, 3, 22) with this 0/1 table (22, |S| |types|)
-        tss = KIN._type_site_seg[np.ix_(self.q_type, self.S)]                     # (types, S, 22)
-        self.length_table = tss.transpose(2, 1, 0).reshape(tss.shape[2], -1)
+        # d(site)/d(log L_type): one product of the segment vectors with this 0/1 table
+        self.length_table = KIN.length_table(self.q_type, self.S)
 
 
 class Evaluation:
@@ -128,9 +126,7 @@ class Evaluation:
             w = cross(axes[:, k], self.P[:, plan.pair_site] - pivots[:, k])       # (B, pairs, 3)
             G.reshape(self.B, -1)[:, plan.pair_flat] = w.reshape(self.B, -1)
         if plan.ql.size:
-            V = self.L[:, :, None] * np.matmul(self.R, KIN._rest_col)[..., 0]        # segment vectors (B, 22, 3)
-            Gl = np.matmul(V.transpose(0, 2, 1), plan.length_table)                # (B, 3, S types)
-            G[..., plan.ql] = Gl.reshape(self.B, 3, S.size, plan.ql.size).transpose(0, 2, 1, 3)
+            G[..., plan.ql] = KIN.log_length_columns(KIN.segment_vectors(self.L, self.R), plan.length_table, S.size)
         return G
 
     def pose_jacobian(self, sites, comp):

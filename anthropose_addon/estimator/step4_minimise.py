@@ -61,7 +61,7 @@ POLISH_ITER = 15
 POLISH_FREE_SCALE = True
 #: Pull of a drag's re-solve back to the depths its sites start at (:class:`.objective.AnchorBlock`): a site
 #: moved 1 px in depth costs 0.3^2 px^2.  Bench (render_configs/bench.toml), first 40 cases: a re-solve of
-#: unchanged clicks moved a site by more than 1 % of stature in 20 of 40 without it, in 3 with it (none by 3 %);
+#: unchanged clicks moved a site by more than 1 % of stature in 20 of 40 without it, in 1 with it (none by 3 %);
 #: a wrist dragged 9 px lands 0.4 px from its click, as without it.  0.1-0.2 let 6-18 of 40 move; holding the
 #: image coordinates too kept the wrist 1.4 px short: docs/solver.md ("a drag stays where it starts").  The
 #: LM's usual gain tolerance then serves: a 1 % tolerance, which kept the old drag from creeping along the
