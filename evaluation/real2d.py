@@ -114,12 +114,13 @@ def score_real(est: dict, p: dict, ctx, keep_sites=False) -> dict:
     d_cadre = float(math.sqrt(max(0.0, (r - mu) @ np.linalg.pinv(C) @ (r - mu))))
     a = angles_from_dict(h["angles"])
     tol = math.radians(0.5)
-    inside = (a >= ctx.limits.lower - tol) & (a <= ctx.limits.upper + tol)
+    lim = ctx.fit_limits
+    inside = (a >= lim.lower - tol) & (a <= lim.upper + tol)
     out = {"rms_px": rms, "rms_px_reported": h.get("rms_px"), "mahalanobis": d_pop, "mahalanobis_cadre": d_cadre,
            "plausible": bool(d_pop * d_pop <= ref.threshold_d2), "limits_share": float(inside.mean()),
            "limits_all": bool(inside.all()), "violations": [sk.DOF_IDS[k] for k in np.flatnonzero(~inside)],
-           "violation_deg": {sk.DOF_IDS[k]: round(float(np.degrees(max(ctx.limits.lower[k] - a[k],
-                                                                        a[k] - ctx.limits.upper[k]))), 2)
+           "violation_deg": {sk.DOF_IDS[k]: round(float(np.degrees(max(lim.lower[k] - a[k],
+                                                                        a[k] - lim.upper[k]))), 2)
                              for k in np.flatnonzero(~inside)},
            "ratios": dict(zip(ctx.cover, r.tolist())), "n_hypotheses": len(est["hypotheses"])}
     if keep_sites:
@@ -218,7 +219,8 @@ def write_report(cfg, rows, out, elapsed_s) -> dict:
             f"{100 * ref.coverage:.1f} % of genuine population members (the ratios are not exactly Gaussian).  The "
             "cadre-spread distance (to the 143 cadre models' ratio covariance, which is not a population "
             "distribution: the models lie on a radius-3.75 shell of 7 components) is shown for comparison only.  "
-            "Limits respected = every DOF within the joint limits +0.5 deg.  "
+            "Limits respected = every DOF within the joint limits the estimator fits within (the anatomical "
+            "table with the toe's convention slack, limits.fitting_limits) +0.5 deg.  "
             "Derived sites: wt on the pelvis-sp line at the population LT/(LT+UT) fraction; COCO sp = shoulder "
             "midpoint; LSP neck = sp, head top = vx.  Parallel marks: limbs whose projected length is within "
             f"cos({cfg['real2d']['threshold_deg']} deg) of the best-looking limb's scale.")

@@ -37,7 +37,8 @@ class Context:
         self.ratios28 = tuple(table.names)
         self.ratio_mean = table.values.mean(axis=0)
         self.ratio_cov = np.cov(table.values.T, bias=True)
-        self.limits = limits.joint_limits()
+        self.limits = limits.joint_limits()          # what the generators sample within (anatomical)
+        self.fit_limits = limits.fitting_limits()    # what the estimator fits within
         self._mocap = None
         self._bench = None
         self._ratio_ref = None

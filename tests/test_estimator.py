@@ -152,6 +152,27 @@ def test_exact_projections_are_fitted_and_the_truth_is_among_the_hypotheses():
     assert np.median(ang) < 12.0           # degrees
 
 
+def test_a_toe_where_motion_capture_puts_it_is_reached_on_the_image():
+    """Mocap skeletons end the foot higher than the anatomical toe tip: in the model's terms their feet are
+    dorsiflexed 26 deg (median) where the anatomical limit is 20.  Exact clicks of 6 subjects with both ankles at
+    35 deg: the fit reaches the toes on the image (limits.DEFINITION_SLACK_DEG) instead of tilting the foot out
+    of the image plane to fit them.  Measured: toe residual median 0.2 px, 9.7 px with the anatomical limits."""
+    toe = []
+    for seed in range(6):
+        obs, L, th, P, R, q = synthetic(seed)
+        th = th.copy()
+        for dof in ("la.dorsiflexion", "ra.dorsiflexion"):
+            th[sk.DOF_IDS.index(dof)] = math.radians(35.0)
+        P = kin.forward(L, th, R)
+        uv = np.column_stack([500 + 500 * P[:, 0], 500 - 500 * P[:, 1]])
+        obs["landmarks"] = {s: uv[sk.site_index(s)].tolist() for s in obs["landmarks"]}
+        h = estimate(obs)["hypotheses"][0]
+        toe.append(max(math.hypot(*h["residuals_px"][s]) for s in ("lf", "rf")))
+        dorsi = [h["angles"][j][[d.name for d in sk.DOFS if d.joint == j].index("dorsiflexion")] for j in ("la", "ra")]
+        assert max(dorsi) <= 40.0 + 1e-6          # degrees: within the fitting limits' 20 + 20
+    assert np.median(toe) < 2.0, toe
+
+
 def _zoomed(obs, k):
     out = copy.deepcopy(obs)
     out["landmarks"] = {s: [k * u, k * v] for s, (u, v) in obs["landmarks"].items()}

@@ -61,3 +61,29 @@ def test_fewer_than_two_marks_fall_back_to_the_mean():
     obs = parse_observation(dict(_OBS, parallel=["LUA"]))
     est = LN.initial_estimate(obs, "paper")
     assert LN.FALLBACK_WARNING in est.warnings and not est.measured.any() and est.cadre["distance"] is None
+
+
+def _proportion_sd(W):
+    """Per length type, the SD of log(L / stature) the whitening implies."""
+    return np.sqrt(np.diag(np.linalg.pinv(W.T @ W)))
+
+
+def test_a_clicked_toe_widens_only_the_foots_length_prior():
+    """The toe tip is a convention (skeleton.SITE_CONVENTION_SD): clicked on either side, the foot's length is
+    uncertain by its spread too; unclicked (the 14 LSP sites), the prior is the population's as it was."""
+    from anthropose_addon.estimator import anthropometry as an
+    plain = LN.proportion_prior(an.load_population("ansur2"))
+    none = LN.clicked_proportion_prior("ansur2", frozenset())
+    assert all(np.array_equal(a, b) for a, b in zip(plain, none))
+    lsp = parse_observation({"landmarks": _OBS["landmarks"]})
+    est = LN.initial_estimate(lsp, "paper")
+    assert np.array_equal(est.proportion_whiten, plain[1])
+    left, right = (LN.clicked_proportion_prior("ansur2", frozenset({s})) for s in ("lf", "rf"))
+    assert all(np.array_equal(a, b) for a, b in zip(left, right))      # one length for both feet
+    sd0, sd1 = _proportion_sd(plain[1]), _proportion_sd(left[1])
+    foot = [name for name, _ in sk.LENGTH_TYPES].index("F")
+    assert sd1[foot] > 2.0 * sd0[foot]
+    others = np.delete(np.arange(len(sd0)), foot)
+    assert np.allclose(sd1[others], sd0[others], rtol=0.1)
+    with_toe = parse_observation({"landmarks": {**_OBS["landmarks"], "lf": [340, 450]}})
+    assert np.array_equal(LN.initial_estimate(with_toe, "paper").proportion_whiten, left[1])

@@ -107,6 +107,26 @@ def test_cached(lim):
     assert limits.joint_limits(limits.DEFAULT_PATH) is lim
 
 
+def test_the_fit_widens_only_the_dofs_that_aim_a_convention_site(lim):
+    """The toe tip is placed by convention (a shoe tip, or a mocap skeleton's forefoot markers), so the ankle's
+    dorsiflexion gets the slack the prior-side clips need; every other DOF keeps the anatomical table."""
+    fit = limits.fitting_limits()
+    assert fit is limits.fitting_limits() and fit.dof_ids == lim.dof_ids
+    assert set(limits.DEFINITION_SLACK_DEG) == {"la.dorsiflexion", "ra.dorsiflexion"}
+    for k, dof in enumerate(lim.dof_ids):
+        below, above = limits.DEFINITION_SLACK_DEG.get(dof, (0.0, 0.0))
+        assert fit.lower_deg[k] == pytest.approx(lim.lower_deg[k] - below)
+        assert fit.upper_deg[k] == pytest.approx(lim.upper_deg[k] + above)
+        assert fit.upper[k] == pytest.approx(math.radians(fit.upper_deg[k]))
+    k = lim.dof_ids.index("la.dorsiflexion")
+    assert fit.upper_deg[k] == 40.0 and lim.upper_deg[k] == 20.0
+    assert fit.sources == lim.sources          # the citations are the anatomical table's
+    assert not fit.upper.flags.writeable
+    a = np.zeros(N)
+    a[k] = math.radians(35.0)
+    assert fit.within(a) and not lim.within(a)
+
+
 def _write(tmp_path, name, rows, header=limits.COLUMNS):
     p = tmp_path / name
     with open(p, "w", newline="", encoding="utf-8") as f:

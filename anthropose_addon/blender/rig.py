@@ -299,13 +299,14 @@ def _write_rest(obj, lengths: dict, stature_m: float):
 
 
 def _joint_limits():
-    """``(lower, upper)`` radians aligned with ``skeleton.DOF_IDS``, or None if limits.py is absent."""
+    """``(lower, upper)`` radians aligned with ``skeleton.DOF_IDS`` (the limits the estimator fits within), or
+    None if limits.py is absent."""
     try:
         from ..estimator import limits
     except ImportError:
         return None
     try:
-        jl = limits.joint_limits()
+        jl = limits.fitting_limits()
         return np.asarray(jl.lower, float), np.asarray(jl.upper, float)
     except Exception:  # limits data missing or malformed: the rig still works without constraints
         return None

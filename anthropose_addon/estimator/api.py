@@ -24,7 +24,7 @@ from .errors import AnthroposeError, ObservationError
 from .fileio import first_non_finite
 from .formats import ESTIMATE_FORMAT, MIN_SITES, Observation, parse_observation
 from .kinematics import KINEMATICS as KIN
-from .limits import joint_limits
+from .limits import fitting_limits
 from .methods import METHODS, policy
 from .objective import definition_weights
 
@@ -131,7 +131,7 @@ def _build_problem(obs: Observation, o, warnings):
     s2 = ln.initial_estimate(obs, pol, length_sigmas=o["length_sigmas"], ratio_sigmas=o["ratio_sigmas"],
                              proportion_weight=o["proportion_prior"])
     warnings.extend(s2.warnings)
-    lim = joint_limits()
+    lim = fitting_limits()
     margin = math.radians(o["limit_margin_deg"])
     prob = so.Problem(sites=obs.sites, uv=np.array([obs.landmarks[s] for s in obs.sites]), lengths0=s2.lengths0,
                       log_bounds=s2.log_bounds, limits=np.column_stack([lim.lower - margin, lim.upper + margin]),

@@ -28,7 +28,7 @@ from .layout import FIRST_OF_TYPE
 from .methods import MethodPolicy, policy
 
 __all__ = ["FALLBACK_WARNING", "InitialLengths", "initial_lengths", "LengthsEstimate", "initial_estimate",
-           "PopulationStatistics", "population_statistics", "proportion_prior", "type_values", "ratio_value",
+           "PopulationStatistics", "population_statistics", "proportion_prior", "clicked_proportion_prior", "type_values", "ratio_value",
            "UNMEASURED_SIGMAS", "FREE_LOG_HALF_WIDTH"]
 
 FALLBACK_WARNING = "fewer than two parallel segments: initial lengths are the population mean"
@@ -217,12 +217,13 @@ def initial_lengths(projected: Mapping[str, float], family: an.CadreFamily, *,
 # The population's statistics, once per population
 # ---------------------------------------------------------------------------
 
-def proportion_prior(pop: an.Population, n_samples=20000, seed=0):
+def proportion_prior(pop: an.Population, n_samples=20000, seed=0, clicked=()):
     """Mean and whitening matrix of log(L_type / stature) over the population.
 
     The proportions are a nonlinear function of the lengths, so their
     statistics are taken from a (seeded) sample of the population's
-    Gaussian.  13 proportions of one stature have 12 degrees of freedom;
+    Gaussian.  A convention site among ``clicked`` (:data:`.skeleton.SITE_CONVENTION_SD`, either side)
+    widens its segment's length by its spread.  13 proportions of one stature have 12 degrees of freedom;
     the whitening keeps the 12 non-degenerate principal directions, so the
     squared prior distance of a person is chi-square with 12 dof.
 
@@ -235,7 +236,13 @@ def proportion_prior(pop: an.Population, n_samples=20000, seed=0):
     rng = np.random.default_rng(seed)
     # The person's lengths vary (the survey's covariance) and so does where each site is clicked
     # (the definition SD of each segment's two ends, anthropometry.definition_sd): both widen the prior.
-    cov = np.asarray(pop.cov, float) + np.diag(an.definition_sd(pop) ** 2)
+    var = an.definition_sd(pop) ** 2
+    # a toe tip clicked where one convention or another puts it: the foot's length is that uncertain too
+    conv = {s for c in clicked for s in (c, sk.mirror_name(c)) if s in sk.SITE_CONVENTION_SD}
+    for i, seg in enumerate(sk.SEGMENTS):
+        for site in {seg.proximal, seg.distal} & conv:
+            var[i] += (sk.SITE_CONVENTION_SD[site] * pop.stature_mean) ** 2
+    cov = np.asarray(pop.cov, float) + np.diag(var)
     L = rng.multivariate_normal(np.asarray(pop.mean, float), cov, n_samples)
     L = L[(L > 0).all(axis=1)]
     rel = np.log(L[:, FIRST_OF_TYPE]) - np.log(sk.model_stature(L))[:, None]
@@ -248,7 +255,8 @@ def proportion_prior(pop: an.Population, n_samples=20000, seed=0):
 
 @dataclass(frozen=True, eq=False)
 class PopulationStatistics:
-    """What Step 2 needs of one population (computed once: the prior's sample takes ~50 ms)."""
+    """What Step 2 needs of one population (computed once; the proportion prior depends on which convention
+    sites are clicked too: :func:`clicked_proportion_prior`)."""
 
     population: an.Population
     family: an.CadreFamily
@@ -256,8 +264,13 @@ class PopulationStatistics:
     ratio_stats: an.RatioStats
     #: Per-segment length SD relative to the mean, (22,).
     rel_sd: np.ndarray
-    proportion_mean: np.ndarray
-    proportion_whiten: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def clicked_proportion_prior(population: str, conventions: frozenset = frozenset()) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`proportion_prior` of a population with the convention sites clicked (cached; the prior's sample
+    takes ~50 ms)."""
+    return proportion_prior(an.load_population(population), clicked=conventions)
 
 
 @lru_cache(maxsize=None)
@@ -266,10 +279,9 @@ def population_statistics(population: str) -> PopulationStatistics:
     pop = an.load_population(population)
     family = an.cadre_family(pop)
     cover = an.covering_set(family)
-    mu, W = proportion_prior(pop)
     return PopulationStatistics(population=pop, family=family, covering=cover,
                                 ratio_stats=an.ratio_stats(family, cover.names),
-                                rel_sd=an.length_sigma(pop) / pop.mean, proportion_mean=mu, proportion_whiten=W)
+                                rel_sd=an.length_sigma(pop) / pop.mean)
 
 
 # ---------------------------------------------------------------------------
@@ -290,7 +302,8 @@ class LengthsEstimate:
         Covering-set bands: numerator and denominator segment indices, and the bounds of the
         log ratio (empty without the anthropometric constraints).
     proportion_mean, proportion_whiten : ndarray
-        The population's proportion prior (:func:`proportion_prior`).
+        The population's proportion prior, the clicked convention sites' spread included
+        (:func:`clicked_proportion_prior`).
     proportion_weight : float
         Its weight (pixels per SD; 0 when the method has no priors).
     measured : ndarray of bool, shape (13,)
@@ -382,8 +395,9 @@ def initial_estimate(obs: Observation, method: str | MethodPolicy = "paper", *, 
         half = np.full(len(sk.LENGTH_TYPES), FREE_LOG_HALF_WIDTH)
         ratios = []
     base = np.log(type_values(L0))
+    mu, W = clicked_proportion_prior(obs.population, frozenset(obs.sites) & frozenset(sk.SITE_CONVENTION_SD))
     return LengthsEstimate(
         lengths0=L0, log_bounds=np.column_stack([base - half, base + half]), ratios=ratios,
-        proportion_mean=st.proportion_mean, proportion_whiten=st.proportion_whiten,
+        proportion_mean=mu, proportion_whiten=W,
         proportion_weight=proportion_weight if pol.priors else 0.0, measured=measured, cadre=cadre,
         covering=st.covering, ratio_stats=st.ratio_stats, warnings=tuple(warnings))

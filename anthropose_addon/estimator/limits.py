@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -26,8 +26,20 @@ from .errors import AnthroposeError
 
 __all__ = [
     "DEFAULT_PATH", "COLUMNS", "DofLimit", "JointLimits",
-    "joint_limits", "within_limits", "clip_to_limits",
+    "joint_limits", "within_limits", "clip_to_limits", "DEFINITION_SLACK_DEG", "fitting_limits",
 ]
+
+#: Range the fit adds beyond a DOF's anatomical limits, in degrees ``(below lower, above upper)``, where the
+#: DOF aims a segment whose distal site is placed by convention rather than by anatomy.  The model's toe tip is
+#: the anatomical one (ANSUR foot length, pitched ``skeleton.FOOT_PITCH_DEG`` down: a shoe tip on the floor);
+#: motion-capture skeletons end the foot higher and shorter, at the markers on the forefoot.  In the model's
+#: terms the clips on the prior side of ``evaluation/data/mocap_split.toml`` (both families) need a median
+#: 26 deg of dorsiflexion, 77 % of frames past the anatomical 20 and the 95th percentile at 39; a toe clicked
+#: there could only be reached by tilting the foot out of the image plane (depth invented to fit the click).
+#: The rig's constraints use the same range (``docs/joint-limits.md``, "Where a site is a convention").
+DEFINITION_SLACK_DEG: dict[str, tuple[float, float]] = {
+    "la.dorsiflexion": (0.0, 20.0), "ra.dorsiflexion": (0.0, 20.0),
+}
 
 #: The CSV shipped with the package (resolved relative to this module, so it
 #: works wherever the package is installed, e.g. as ``bl_ext.<repo>.anthropose``).
@@ -219,6 +231,28 @@ def joint_limits(path: str | Path | None = None) -> JointLimits:
     """
     p = DEFAULT_PATH if path is None else Path(path)
     return _cached(str(p.resolve()))
+
+
+@lru_cache(maxsize=8)
+def _fitting(path: str) -> JointLimits:
+    lim = _cached(path)
+    lo, hi = lim.lower_deg.copy(), lim.upper_deg.copy()
+    for dof, (below, above) in DEFINITION_SLACK_DEG.items():
+        k = lim.dof_ids.index(dof)
+        lo[k] -= below
+        hi[k] += above
+    lower, upper = np.radians(lo), np.radians(hi)
+    for a in (lo, hi, lower, upper):
+        a.setflags(write=False)
+    return replace(lim, lower_deg=lo, upper_deg=hi, lower=lower, upper=upper)
+
+
+def fitting_limits(path: str | Path | None = None) -> JointLimits:
+    """The limits the estimator fits within and the rig's constraints hold: :func:`joint_limits` widened by
+    :data:`DEFINITION_SLACK_DEG` where a DOF aims a site placed by convention (``by_dof`` and ``sources`` stay
+    the anatomical table's).  Cached; ``path`` as for :func:`joint_limits`."""
+    p = DEFAULT_PATH if path is None else Path(path)
+    return _fitting(str(p.resolve()))
 
 
 def _as_angles(angles_rad, n: int) -> np.ndarray:

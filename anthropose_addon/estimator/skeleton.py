@@ -69,7 +69,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
-    "PAPER_SITES", "SITES", "SITE_DESCRIPTIONS", "SITE_DEFINITIONS", "SITE_DEFINITION_SD", "SEGMENTS", "SEGMENT_NAMES", "JOINTS", "DOFS",
+    "PAPER_SITES", "SITES", "SITE_DESCRIPTIONS", "SITE_DEFINITIONS", "SITE_DEFINITION_SD", "SITE_CONVENTION_SD", "SEGMENTS", "SEGMENT_NAMES", "JOINTS", "DOFS",
     "SYMMETRIC_PAIRS", "LENGTH_TYPES", "Segment", "Joint", "Dof", "CHAINS", "RIGID_BODIES", "RigidBody",
     "site_chain", "joint_chain", "segment_sites",
     "site_index", "segment_index", "segment_of_site", "REST_DIRECTION",
@@ -156,6 +156,15 @@ SITE_DEFINITIONS: dict[str, str] = {
 #: but on the bench they then gained nothing).  Left at 0 until the warm re-solve holds the lengths the artist did
 #: not touch.
 SITE_DEFINITION_SD: dict[str, float] = {"sp": 0.045}
+#: A site placed by convention, 1 SD in statures along its segment: where a click of it lands varies this much
+#: between the conventions people and skeletons follow, so a clicked one widens its segment's length prior
+#: (:func:`.lengths.proportion_prior`); unclicked, it adds nothing (docs/anthropometry.md §1b).
+#:
+#: * ``lf``/``rf``, the toe tip: the model's is the anatomical one, 0.122 statures from the ankle (a shoe tip on
+#:   the floor); motion-capture skeletons end the foot at their forefoot markers, a median 0.086 statures from
+#:   the ankle on the prior side of the split (5-95 %: 0.084-0.124).  0.017 statures (29 mm at the ANSUR mean
+#:   stature) puts both within two SDs.  Their feet also point higher: :data:`.limits.DEFINITION_SLACK_DEG`.
+SITE_CONVENTION_SD: dict[str, float] = {"lf": 0.017, "rf": 0.017}
 
 for _s in SITES:
     if _s not in SITE_DEFINITIONS and _s[0] == "r":
