@@ -348,3 +348,22 @@ def test_a_drag_of_nothing_leaves_a_bench_person_where_they_are(shared_dir):
         h = estimate(obs, warm_start=best)["hypotheses"][0]
         moved = max(np.linalg.norm(np.subtract(h["sites"][s], best["sites"][s])) for s in sk.SITES)
         assert moved < 0.01, (i, moved)
+
+
+def test_a_body_the_solver_missed_is_rescued_from_its_joint_centres(shared_dir, monkeypatch):
+    """Bench case 257 (every site clicked, a back view of a long-shanked subject): every Step-3 start fell in a
+    basin where the robust loss gave up the ankles (85 and 48 px off) while the toes and knuckles sat on their
+    clicks, top-1 22 px RMS.  Solving the joint centres alone and refitting every click from there
+    (solver._rescue) lands on them."""
+    from anthropose_addon.estimator import estimate, solver
+    from evaluation.bench import make_case
+    from evaluation.trial import Context
+    cfg = load_config(REPO / "render_configs" / "bench.toml")
+    t = make_case(cfg, 257, Context(cfg).bench)
+    assert t["group"] == "full/no marks"
+    rescued = estimate(t["observation"])["hypotheses"][0]
+    assert rescued["rms_px"] < solver.RESCUE_RMS_PX
+    assert max(np.hypot(*rescued["residuals_px"][s]) for s in ("la", "ra")) < 5.0
+    monkeypatch.setattr(solver, "RESCUE_RMS_PX", 0.0)
+    missed = estimate(t["observation"])["hypotheses"][0]
+    assert missed["rms_px"] > 10.0

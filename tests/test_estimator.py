@@ -173,6 +173,33 @@ def test_a_toe_where_motion_capture_puts_it_is_reached_on_the_image():
     assert np.median(toe) < 2.0, toe
 
 
+def test_a_rescue_starts_from_the_joint_centres_and_fits_every_click(monkeypatch):
+    """solver._rescue (forced here on every solve): Steps 3-4 on the LSP/MPII clicks alone, then every click
+    refitted; its answers are described on every click and land on them.  An observation with nothing but
+    those sites has nothing to leave out."""
+    from anthropose_addon.estimator import solver
+    from anthropose_addon.estimator.keypoints import LSP_JOINT_SITES
+    seen = []
+    real = solver._rescue
+
+    def spy(prob, *a, **k):
+        out = real(prob, *a, **k)
+        seen.append((len(prob.sites), out))
+        return out
+    monkeypatch.setattr(solver, "_rescue", spy)
+    monkeypatch.setattr(solver, "RESCUE_RMS_PX", 1e-6)
+    obs, L, th, P, R, q = synthetic(3, noise=1.0)
+    estimate(obs)
+    assert len(seen) == 1                       # the sub-solve does not rescue in turn
+    n, hyps = seen[0]
+    assert n == len(obs["landmarks"]) and hyps and all(h.n_obs == n for h in hyps)
+    assert min(h.rms_px for h in hyps) < 3.0
+    seen.clear()
+    estimate(dict(obs, landmarks={s: obs["landmarks"][s] for s in LSP_JOINT_SITES},
+                  parallel=[g for g in obs["parallel"] if all(e in LSP_JOINT_SITES for e in sk.segment_sites(g))]))
+    assert seen == [(len(LSP_JOINT_SITES), [])]
+
+
 def _zoomed(obs, k):
     out = copy.deepcopy(obs)
     out["landmarks"] = {s: [k * u, k * v] for s, (u, v) in obs["landmarks"].items()}

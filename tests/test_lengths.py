@@ -82,7 +82,11 @@ def test_a_clicked_toe_widens_only_the_foots_length_prior():
     assert all(np.array_equal(a, b) for a, b in zip(left, right))      # one length for both feet
     sd0, sd1 = _proportion_sd(plain[1]), _proportion_sd(left[1])
     foot = [name for name, _ in sk.LENGTH_TYPES].index("F")
-    assert sd1[foot] > 2.0 * sd0[foot]
+    # the toe's spread, in log units of the foot's length (0.122 statures), adds in quadrature
+    pop = an.load_population("ansur2")
+    rel = sk.SITE_CONVENTION_SD["lf"] * pop.stature_mean / pop.mean[sk.segment_index("LF")]
+    assert sd1[foot] == pytest.approx(np.hypot(sd0[foot], rel), rel=0.05)
+    assert sd1[foot] > 1.5 * sd0[foot]
     others = np.delete(np.arange(len(sd0)), foot)
     assert np.allclose(sd1[others], sd0[others], rtol=0.1)
     with_toe = parse_observation({"landmarks": {**_OBS["landmarks"], "lf": [340, 450]}})

@@ -93,6 +93,12 @@ class Problem:
                                    principal=None if self.principal is None else np.asarray(self.principal) * k,
                                    robust_px=self.robust_px * k)
 
+    def subset(self, keep) -> "Problem":
+        """The same problem with only the clicks ``keep`` (indices into :attr:`sites`)."""
+        keep = list(keep)
+        return dataclasses.replace(self, sites=tuple(self.sites[k] for k in keep), uv=self.uv[keep],
+                                   site_weight=None if self.site_weight is None else np.asarray(self.site_weight)[keep])
+
     def camera(self, s, t):
         """The camera of scale(s) ``s`` and translation(s) ``t`` (the pinhole one with a focal length)."""
         return ScaledOrthographic(s, t, self.focal_px, self.principal)

@@ -161,10 +161,13 @@ SITE_DEFINITION_SD: dict[str, float] = {"sp": 0.045}
 #: (:func:`.lengths.proportion_prior`); unclicked, it adds nothing (docs/anthropometry.md §1b).
 #:
 #: * ``lf``/``rf``, the toe tip: the model's is the anatomical one, 0.122 statures from the ankle (a shoe tip on
-#:   the floor); motion-capture skeletons end the foot at their forefoot markers, a median 0.086 statures from
-#:   the ankle on the prior side of the split (5-95 %: 0.084-0.124).  0.017 statures (29 mm at the ANSUR mean
-#:   stature) puts both within two SDs.  Their feet also point higher: :data:`.limits.DEFINITION_SLACK_DEG`.
-SITE_CONVENTION_SD: dict[str, float] = {"lf": 0.017, "rf": 0.017}
+#:   the floor; a click on the shoe's tip lies further on); motion-capture skeletons end the foot at their
+#:   forefoot markers: on the prior side of the split the calibrated CMU skeletons a median 0.107 statures from
+#:   the ankle (0.084-0.125 per clip), the retargeted dummy 0.086.  0.010 statures (17 mm at the ANSUR mean
+#:   stature) puts the calibrated skeletons' toe within 1.5 SDs; 0.017 (the dummy's within two) gave the same
+#:   bench figures and cost the synthetic eval more (docs/solver.md).  Their feet also point higher:
+#:   :data:`.limits.DEFINITION_SLACK_DEG`.
+SITE_CONVENTION_SD: dict[str, float] = {"lf": 0.010, "rf": 0.010}
 
 for _s in SITES:
     if _s not in SITE_DEFINITIONS and _s[0] == "r":

@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from . import step4_minimise as s4
+from .keypoints import LSP_JOINT_SITES
 from .layout import LAYOUT
 from .problem import Problem
 from .step3_initial_poses import initial_poses, initial_scale, initial_translation, make_edges
@@ -21,8 +22,18 @@ from .step4_minimise import Hypothesis, warm_solve
 __all__ = ["Problem", "Hypothesis", "solve", "warm_solve", "initial_scale"]
 
 
+#: A best answer further than this from the clicks (RMS, pixels at the reference resolution; 1.5 px of click
+#: noise gives ~1.3) did not fit them: Steps 3-4 run again on the clicks of :data:`RESCUE_SITES` alone, and their
+#: answers, refitted to every click, join the list (:func:`_rescue`).  0: never.
+RESCUE_RMS_PX = 4.0
+#: The clicks a rescue starts from: the LSP/MPII set (the limbs' joint centres, the neck base and the head top),
+#: which the real-data bench never saw the solver fail on (top-1 over 5 px RMS in 0 of 200 cases, against 13 of
+#: 200 with every site clicked).
+RESCUE_SITES = frozenset(LSP_JOINT_SITES)
+
+
 def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True, free_lengths=True,
-          max_iter=60):
+          max_iter=60, rescue=True):
     """Steps 3-4 for one problem: hypotheses, best first (:attr:`.step4_minimise.Hypothesis.rank_key`).
 
     Parameters
@@ -45,7 +56,28 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
     if optimise and s4.REBRANCH_CANDIDATES:
         hyps += s4.rebranch(prob, min(hyps, key=lambda h: h.rank_key), s4.REBRANCH_CANDIDATES, max_iter=max_iter,
                             free_lengths=free_lengths)
+    if optimise and rescue and RESCUE_RMS_PX and min(h.rms_px for h in hyps) > RESCUE_RMS_PX:
+        hyps += _rescue(prob, s0, max_hypotheses, max_candidates, free_lengths, max_iter)
     return s4.distinct(hyps, max_hypotheses, sites=prob.obs)
+
+
+def _rescue(prob: Problem, s0, max_hypotheses, max_candidates, free_lengths, max_iter):
+    """Steps 3-4 on the :data:`RESCUE_SITES` clicks alone, each answer refitted to every click (Step 4).
+
+    A short segment's click (a hand, a toe) that the initial lengths cannot reach can leave every Step-3
+    start in a basin where the robust loss gives up a joint instead (bench case 257: the ankles 85 px off, the
+    toes on their clicks); the joint centres alone are fitted, and from there the rest of the clicks are.
+    """
+    keep = [k for k, s in enumerate(prob.sites) if s in RESCUE_SITES]
+    if len(keep) < 3 or len(keep) == len(prob.sites):
+        return []
+    sub = solve(prob.subset(keep), s0, max_hypotheses=max_hypotheses, max_candidates=max_candidates,
+                free_lengths=free_lengths, max_iter=max_iter, rescue=False)
+    X = np.stack([h.x for h in sub])
+    R = np.stack([h.R_ref for h in sub])
+    edges = [e for e in make_edges(prob, float(LAYOUT.scale(X[:1])[0])) if e.branch]
+    X, cost = s4._fit_and_polish(prob, X, R, edges, free_lengths, max_iter)
+    return s4.describe(prob, X, R, cost)
 
 
 #: Orthographic answers refitted under the pinhole camera, per hypothesis returned.
