@@ -4,7 +4,9 @@
 (origin top-left, y down) -> region pixels (origin bottom-left, y up) through
 the camera frame's rectangle in the region.  Dots are green for sites of
 segments marked parallel to the image plane, blue for the others (as in the
-paper's figures); the next site to place gets a ring.
+paper's figures); the next site to place gets a ring, and the click the rig
+misses most (when the Hypotheses panel names it) a red ring with a line to
+where the rig puts it.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ BLUE = (0.2, 0.5, 1.0, 1.0)
 LINE = (1.0, 1.0, 1.0, 0.7)
 LINE_PARALLEL = (0.1, 0.9, 0.2, 0.9)
 ACTIVE = (1.0, 0.8, 0.1, 1.0)
+FAR = (1.0, 0.25, 0.2, 1.0)
 DOT_SIZE = 8.0
 
 _handle = None
@@ -39,13 +42,15 @@ def _site_key(s):
 
 
 def build_geometry(landmarks: dict, parallel, rect, size, active_site: str | None = None,
-                   labels: bool = True) -> dict:
+                   labels: bool = True, far=None) -> dict:
     """Everything to draw, in region pixels.
 
     ``landmarks``: site -> (u, v) photo pixels (placed sites only);
-    ``parallel``: segment ids marked parallel.  Returns ``{"points": [(x, y)],
-    "point_colors": [rgba], "lines": [(x, y), ...] (pairs), "line_colors":
-    [rgba per vertex], "labels": [(x, y, text)], "active": (x, y) or None}``.
+    ``parallel``: segment ids marked parallel; ``far``: ``(site, (du, dv))``, a click the rig misses and the
+    rig's projection minus the click in photo pixels (a hypothesis's ``residuals_px``), or None.  Returns
+    ``{"points": [(x, y)], "point_colors": [rgba], "lines": [(x, y), ...] (pairs), "line_colors":
+    [rgba per vertex], "labels": [(x, y, text)], "active": (x, y) or None, "far": (x, y) or None}``; the far
+    click's line to the rig is among the lines.
     """
     parallel = set(parallel)
     green_sites = set()
@@ -75,8 +80,14 @@ def build_geometry(landmarks: dict, parallel, rect, size, active_site: str | Non
     if active_site is not None:
         u_v = landmarks.get(active_site)
         active = reg.get(active_site) if u_v is not None else None
+    far_at = None
+    if far is not None and _site_key(far[0]) in landmarks:
+        (u, v), (du, dv) = landmarks[_site_key(far[0])], far[1]
+        far_at = reg[_site_key(far[0])]
+        lines += [far_at, photo_to_region(u + du, v + dv, rect, size)]
+        lcolors += [FAR, FAR]
     return {"points": points, "point_colors": colors, "lines": lines, "line_colors": lcolors,
-            "labels": lab, "active": active}
+            "labels": lab, "active": active, "far": far_at}
 
 
 def nearest_segment(landmarks: dict, u, v):
@@ -120,7 +131,8 @@ def settings_geometry(context, settings, active_site=None):
         return None
     lms = {lm.site: (lm.x, lm.y) for lm in settings.landmarks if lm.placed}
     par = [sg.segment for sg in settings.segments if sg.parallel]
-    return build_geometry(lms, par, rect, state.image_size(settings), active_site, settings.show_labels)
+    return build_geometry(lms, par, rect, state.image_size(settings), active_site, settings.show_labels,
+                          far=state.far_click(settings))
 
 
 def _point_shader(kind, dot_size):
@@ -159,10 +171,11 @@ def draw_geometry(geom, dot_size=DOT_SIZE):
         sh = _point_shader("FLAT", dot_size)
         batch_for_shader(sh, "POINTS", {"pos": [(x, y, 0) for x, y in geom["points"]],
                                         "color": geom["point_colors"]}).draw(sh)
-        if geom.get("active") is not None:
-            sh = _point_shader("UNIFORM", dot_size * 1.8)
-            sh.uniform_float("color", ACTIVE)
-            batch_for_shader(sh, "POINTS", {"pos": [(*geom["active"], 0)]}).draw(sh)
+        for key, color in (("far", FAR), ("active", ACTIVE)):
+            if geom.get(key) is not None:
+                sh = _point_shader("UNIFORM", dot_size * 1.8)
+                sh.uniform_float("color", color)
+                batch_for_shader(sh, "POINTS", {"pos": [(*geom[key], 0)]}).draw(sh)
     if geom["labels"]:
         import blf
         blf.size(0, 12)

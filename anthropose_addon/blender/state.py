@@ -7,6 +7,7 @@ changed: nothing here deletes landmarks, marks or the photo.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -234,6 +235,26 @@ def farthest_click(hyp) -> tuple[str, float, bool] | None:
     site = max(px, key=px.get)
     rms = float(hyp.get("rms_px", 0.0) or 0.0)
     return site, px[site], px[site] > max(FAR_CLICK_PX, 2.0 * rms)
+
+
+def far_click(settings):
+    """``(site, (du, dv))`` of the click the shown hypothesis misses enough to name (:func:`farthest_click`),
+    for the overlay, or None.  Parsed once per estimate and hypothesis, not on every redraw."""
+    return _far_click(settings.estimate_json, settings.hypothesis_index) if settings.estimate_json else None
+
+
+@functools.lru_cache(maxsize=8)
+def _far_click(estimate_json: str, index: int):
+    try:
+        est = json.loads(estimate_json)
+        hyp = est["hypotheses"][min(max(index, 0), len(est["hypotheses"]) - 1)]
+    except (ValueError, KeyError, TypeError, IndexError):
+        return None
+    far = farthest_click(hyp)
+    if far is None or not far[2]:
+        return None
+    du, dv = hyp["residuals_px"][far[0]]
+    return far[0], (float(du), float(dv))
 
 
 #: A segment whose direction moved less than this between two hypotheses is "the same" in their comparison.

@@ -102,6 +102,36 @@ def test_rig_pose_and_camera_exact(empty_scene, addon):
     assert body.parent is obj and len(body.vertex_groups) > 10
 
 
+def test_the_rig_holds_a_toe_the_estimator_reaches(empty_scene, addon):
+    """The estimator fits the ankle within limits.fitting_limits (20 deg more dorsiflexion than anatomy: a toe
+    placed by convention, docs/joint-limits.md): both feet posed at 35 deg land where the estimate put the
+    toes, and the ankle's Limit Rotation spans the same 40 deg, not the anatomical 20."""
+    import bpy
+    from fake_estimate import POSE_DEG
+    rig = sub(addon, "blender.rig")
+    h = fake_hypothesis(pose_deg={**POSE_DEG, "la.dorsiflexion": 35.0, "ra.dorsiflexion": 35.0})
+    obj = rig.build_rig("R", LENGTHS, 1.8)
+    rig.pose_rig(obj, h, 1.8)
+    cam = rig.camera_for_estimate(h, W, H, 1.8, scene=empty_scene)
+    empty_scene.camera = cam
+    bpy.context.view_layer.update()
+    pos = rig.rig_site_positions(obj)
+    toes = ("lf", "rf")
+    px = rig.project_to_pixels([pos[s] for s in toes], cam, empty_scene)
+    assert np.abs(px - np.array([project(h, s) for s in toes])).max() < 0.05
+    # the ankle's Limit Rotation (muted: its Euler mapping is approximate) spans the fitting range, so an
+    # artist who turns it on keeps the estimate's foot
+    tol = math.radians(rig.LIMIT_TOLERANCE_DEG)
+    for seg in ("LF", "RF"):
+        c = [c for c in obj.pose.bones[rig.BONE_NAMES[seg]].constraints if c.name.startswith(rig.LIMIT_CONSTRAINT)][0]
+        order, dofs = rig.joint_euler_mapping(seg)
+        di, k, sign, _ = [d for d in dofs if sk.DOF_IDS[d[0]].endswith("dorsiflexion")][0]
+        ax = "xyz"[k]
+        lo, hi = getattr(c, f"min_{ax}"), getattr(c, f"max_{ax}")
+        reach = (hi if sign > 0 else -lo) - tol
+        assert math.degrees(reach) == pytest.approx(40.0, abs=1e-4), seg
+
+
 def test_a_photo_with_its_focal_length_gets_a_perspective_camera(empty_scene, addon):
     """The hypothesis of a photo whose focal length was given: a perspective camera (lens on a 36 mm sensor)
     through which every bone end lands on the estimate's pinhole projection, the rig scaled or not."""
@@ -518,6 +548,18 @@ def test_panels_draw(empty_scene, addon, tmp_path):
     labels = {kw.get("text") for k, _, kw in draw_all() if k == "label"}
     assert f"lw ({sk.SITE_DESCRIPTIONS['lw']}) is 50 px from the rig: check or drag it" in labels
     assert state.farthest_click({"rms_px": 1.0}) is None          # an estimate from before residuals_px
+    # the overlay rings that click and draws its line to where the rig puts it
+    assert state.far_click(s) == ("lw", (30.0, -40.0))
+    ov = sub(addon, "blender.overlay")
+    lms = {lm.site: (lm.x, lm.y) for lm in s.landmarks if lm.placed}
+    rect, size = (0, 0, W, H), (W, H)
+    g = ov.build_geometry(lms, [], rect, size, far=state.far_click(s))
+    assert g["far"] == ov.photo_to_region(*lms["lw"], rect, size)
+    assert g["lines"][-2:] == [g["far"], ov.photo_to_region(lms["lw"][0] + 30, lms["lw"][1] - 40, rect, size)]
+    assert g["line_colors"][-1] == ov.FAR
+    est["hypotheses"][0]["residuals_px"]["lw"] = [0.5, 0.0]      # all close again: nothing to ring
+    s.estimate_json = json.dumps(est)
+    assert state.far_click(s) is None and ov.build_geometry(lms, [], rect, size, far=None)["far"] is None
 
 
 def test_overlay_geometry_and_gpu(addon):
@@ -547,7 +589,8 @@ def test_overlay_geometry_and_gpu(addon):
     sc.render.engine = "BLENDER_WORKBENCH"
     sc.render.resolution_x = sc.render.resolution_y = 8
     bpy.ops.render.render()
-    g = ov.build_geometry({"ls": (32, 32)}, {"LUA"}, (0, 0, 64, 64), (64, 64), labels=False)
+    g = ov.build_geometry({"ls": (32, 32), "lw": (10, 60)}, {"LUA"}, (0, 0, 64, 64), (64, 64), labels=False,
+                          far=("lw", (4.0, 0.0)))
     off = gpu.types.GPUOffScreen(64, 64)
     with off.bind():
         fb = gpu.state.active_framebuffer_get()
@@ -557,11 +600,13 @@ def test_overlay_geometry_and_gpu(addon):
             gpu.matrix.load_projection_matrix(Matrix.Translation((-1, -1, 0)) @ Matrix.Diagonal((2 / 64, 2 / 64, 1, 1)))
             ov.draw_geometry(g)
         px = np.array(fb.read_color(30, 30, 4, 4, 4, 0, "FLOAT").to_list()).reshape(-1, 4)
+        far = np.array(fb.read_color(8, 2, 4, 4, 4, 0, "FLOAT").to_list()).reshape(-1, 4)
     off.free()
     if bpy.app.version[:2] == (4, 2) and not px.any():
         pytest.skip("bpy 4.2's headless GPU context cannot draw offscreen (EGL_BAD_MATCH, nothing drawn): the "
                     "overlay geometry is checked above, its drawing on bpy 4.5, 5.0 and 5.3")
     assert (px[:, 1] > 0.5).any() and (px[:, 0] < 0.5).all()  # green dot
+    assert (far[:, 0] > 0.8).any() and (far[:, 1] < 0.5).all()  # the far click's red ring
 
 
 def test_estimate_modal_timer(empty_scene, addon, tmp_path):
