@@ -28,8 +28,8 @@ from .layout import FIRST_OF_TYPE
 from .methods import MethodPolicy, policy
 
 __all__ = ["FALLBACK_WARNING", "InitialLengths", "initial_lengths", "LengthsEstimate", "initial_estimate",
-           "PopulationStatistics", "population_statistics", "proportion_prior", "clicked_proportion_prior", "type_values", "ratio_value",
-           "UNMEASURED_SIGMAS", "FREE_LOG_HALF_WIDTH"]
+           "PopulationStatistics", "population_statistics", "proportion_prior", "clicked_proportion_prior",
+           "type_values", "ratio_value", "UNMEASURED_SIGMAS", "FREE_LOG_HALF_WIDTH"]
 
 FALLBACK_WARNING = "fewer than two parallel segments: initial lengths are the population mean"
 

@@ -42,6 +42,9 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
         Initial scale (:func:`.step3_initial_poses.initial_scale`).
     optimise : bool
         Run Step 4 (False: Taylor's baseline, the Step-3 candidates clipped onto the limits).
+    rescue : bool
+        When no hypothesis lands within :data:`RESCUE_RMS_PX` of the clicks, start again from the
+        :data:`RESCUE_SITES` clicks (:func:`_rescue`; the rescue's own solve passes False).
     """
     if optimise and math.isfinite(prob.focal_px):
         return _solve_pinhole(prob, s0, max_hypotheses, max_candidates, free_lengths, max_iter)
