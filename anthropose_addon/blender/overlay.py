@@ -81,9 +81,10 @@ def build_geometry(landmarks: dict, parallel, rect, size, active_site: str | Non
         u_v = landmarks.get(active_site)
         active = reg.get(active_site) if u_v is not None else None
     far_at = None
-    if far is not None and _site_key(far[0]) in landmarks:
-        (u, v), (du, dv) = landmarks[_site_key(far[0])], far[1]
-        far_at = reg[_site_key(far[0])]
+    far_key = _site_key(far[0]) if far is not None else None
+    if far_key in landmarks:
+        (u, v), (du, dv) = landmarks[far_key], far[1]
+        far_at = reg[far_key]
         lines += [far_at, photo_to_region(u + du, v + dv, rect, size)]
         lcolors += [FAR, FAR]
     return {"points": points, "point_colors": colors, "lines": lines, "line_colors": lcolors,

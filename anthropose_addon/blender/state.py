@@ -211,11 +211,18 @@ def load_estimate(settings) -> dict | None:
 
 
 def current_hypothesis(settings):
-    est = load_estimate(settings)
-    if not est or not est.get("hypotheses"):
+    """The shown hypothesis (the index clamped to the list), or None.  Parsed once per estimate and index, not on
+    every redraw: the dict is shared, for reading only."""
+    return _hypothesis(settings.estimate_json, settings.hypothesis_index) if settings.estimate_json else None
+
+
+@functools.lru_cache(maxsize=8)
+def _hypothesis(estimate_json: str, index: int):
+    try:
+        hyps = json.loads(estimate_json)["hypotheses"]
+        return hyps[min(max(index, 0), len(hyps) - 1)] if hyps else None
+    except (ValueError, KeyError, TypeError, IndexError):
         return None
-    i = min(max(settings.hypothesis_index, 0), len(est["hypotheses"]) - 1)
-    return est["hypotheses"][i]
 
 
 #: A click farther than this (photo pixels) from the rig, and than twice the pose's RMS, is worth a second look.
@@ -239,18 +246,9 @@ def farthest_click(hyp) -> tuple[str, float, bool] | None:
 
 def far_click(settings):
     """``(site, (du, dv))`` of the click the shown hypothesis misses enough to name (:func:`farthest_click`),
-    for the overlay, or None.  Parsed once per estimate and hypothesis, not on every redraw."""
-    return _far_click(settings.estimate_json, settings.hypothesis_index) if settings.estimate_json else None
-
-
-@functools.lru_cache(maxsize=8)
-def _far_click(estimate_json: str, index: int):
-    try:
-        est = json.loads(estimate_json)
-        hyp = est["hypotheses"][min(max(index, 0), len(est["hypotheses"]) - 1)]
-    except (ValueError, KeyError, TypeError, IndexError):
-        return None
-    far = farthest_click(hyp)
+    for the overlay, or None."""
+    hyp = current_hypothesis(settings)
+    far = farthest_click(hyp) if hyp is not None else None
     if far is None or not far[2]:
         return None
     du, dv = hyp["residuals_px"][far[0]]
