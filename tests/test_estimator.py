@@ -173,6 +173,59 @@ def test_a_toe_where_motion_capture_puts_it_is_reached_on_the_image():
     assert np.median(toe) < 2.0, toe
 
 
+def test_every_hypothesis_reads_back_under_the_problem_it_answers():
+    """A hypothesis' parameter vector holds its lengths as offsets from its problem's reference lengths; the
+    second Step 3 (rebranch) fits around the refined lengths and must hand its answers back in the problem's
+    terms, or the pinhole refit, the rescue and the terminal signs, which re-read them, start from other
+    lengths (a bench case's top-1 went from 1.8 to 4.9 px RMS)."""
+    from anthropose_addon.estimator import api
+    from anthropose_addon.estimator.formats import parse_observation
+    from anthropose_addon.estimator.problem import pose
+    for seed in (1, 7):                                  # seeds whose list holds the second Step 3's answers
+        obs, *_ = synthetic(seed, noise=1.0)
+        prob, *_ = api._build_problem(parse_observation(obs), api.check_options(), [])
+        hyps = so.solve(prob, so.initial_scale(prob, prob.parallel)[0])
+        for h in hyps:
+            L, P = pose(prob, h.x[None], h.R_ref[None])[:2]
+            assert np.allclose(L[0], h.lengths) and np.allclose(P[0], h.sites)
+
+
+def test_a_hand_or_toe_the_clicks_cannot_see_takes_the_side_the_priors_prefer():
+    """One clicked site past a joint (the knuckles past the wrist, the toe past the ankle) reflects about the
+    image plane through that joint with the same image, and the fit keeps whichever side it starts on.
+    step4_minimise.terminal_signs refits each reflection and keeps the side with the lower rank key: from the
+    best hypothesis with one such body reflected (on the clicks still), it returns it."""
+    from anthropose_addon.estimator import api
+    from anthropose_addon.estimator.formats import parse_observation
+    from anthropose_addon.estimator.problem import pose
+
+    def rms(prob, Y, Rs):
+        Y, cost = s4._within_limits(prob, Y, Rs)
+        return s4.describe(prob, Y, Rs, cost)[0].rms_px
+
+    returned = []
+    for seed in range(6):
+        obs, *_ = synthetic(seed)
+        obs["parallel"] = []                                 # a body marked parallel keeps its sign
+        prob, *_ = api._build_problem(parse_observation(obs), api.check_options(), [])
+        x, R = s4.warm_vector(prob, estimate(obs)["hypotheses"][0])
+        X, Rs = x[None], R[None]
+        te = s4._terminal_edges(prob)
+        assert [e.body for e, _ in te] == list(s4.TERMINAL_BODIES)
+        dz = lambda X: np.array([pose(prob, X, Rs)[1][0, e.j, 2] - pose(prob, X, Rs)[1][0, e.i, 2] for e, _ in te])
+        for t, (e, dofs) in enumerate(te):
+            target = dz(X)[None].copy()
+            target[0, t] *= -1.0
+            free = np.zeros(LAYOUT.size, dtype=bool)
+            free[LAYOUT.theta] = dofs
+            flipped = Objective(prob, Rs, [e for e, _ in te], target).minimise(X, free, max_iter=30).x
+            # reflected (a wrist's limits can forbid it), as good a fit to the clicks
+            if abs(dz(X)[t]) > 0.01 and dz(flipped)[t] * dz(X)[t] < -1e-4 and rms(prob, flipped, Rs) < rms(prob, X, Rs) + 1.0:
+                back = s4.terminal_signs(prob, flipped, Rs)
+                returned.append(bool(dz(back)[t] * dz(X)[t] > 0))
+    assert len(returned) >= 4 and all(returned), returned
+
+
 def test_a_rescue_starts_from_the_joint_centres_and_fits_every_click(monkeypatch):
     """solver._rescue (forced here on every solve): Steps 3-4 on the LSP/MPII clicks alone, then every click
     refitted; its answers are described on every click and land on them.  An observation with nothing but

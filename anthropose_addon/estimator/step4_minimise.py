@@ -13,6 +13,7 @@ The departures from the paper and their measured reasons are in ``docs/solver.md
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -25,7 +26,7 @@ from .layout import FIRST_OF_TYPE, LAYOUT
 from .objective import Objective
 from .priors import load_pose_prior
 from .problem import Problem, pose
-from .step3_initial_poses import CHAIN_DOFS, limb_options, make_edges, start_vector
+from .step3_initial_poses import CHAIN_DOFS, Edge, limb_options, make_edges, start_vector
 
 __all__ = ["Hypothesis", "refine", "describe", "distinct", "mbr_first", "rebranch", "warm_solve", "warm_vector",
            "flip_edges", "pose_naturalness"]
@@ -184,13 +185,14 @@ def describe(prob: Problem, X, R_ref, cost, score=None):
     ends = _clicked_segment_ends(prob)
     extent = (np.abs(P[:, ends[1], 2] - P[:, ends[0], 2]).sum(axis=1)
               / np.array([sk.model_stature(l) for l in L]))
+    natural = 2.0 * load_pose_prior().nll(X[:, LAYOUT.theta])        # pose_naturalness, all lanes at once
     out = []
     for b in range(X.shape[0]):
         pred = prob.camera(s[b], X[b, LAYOUT.translation]).project(P[b, prob.obs])
         rms = float(np.sqrt(np.mean(np.sum((pred - prob.uv) ** 2, axis=1))))
         out.append(Hypothesis(X[b].copy(), R_ref[b].copy(), float(cost[b]), L[b].copy(), P[b].copy(),
                               R[b].copy(), R0[b].copy(), rms, 0.0 if score is None else float(score[b]),
-                              len(prob.obs), pose_naturalness(X[b, LAYOUT.theta]), float(extent[b])))
+                              len(prob.obs), float(natural[b]), float(extent[b])))
     return out
 
 
@@ -260,9 +262,94 @@ def mbr_first(hyps, sites=None) -> int:
     return int(np.argmin(D @ w))
 
 
+#: Bodies with one clicked site past their joint: reflecting that site's depth about the joint leaves every click
+#: where it is, so only the priors can tell the two signs apart (:func:`terminal_signs`).
+TERMINAL_BODIES = ("LHD", "RHD", "LF", "RF")
+#: A terminal body within this many degrees of the image plane keeps its sign (a flip would change little).
+TERMINAL_MIN_DEG = 5.0
+#: A flip must lower the rank key by this much (a quarter of a nat of the pose prior): near-ties are left as they
+#: are, a flip that changes nothing the prior can tell only moves the polish elsewhere.
+TERMINAL_MARGIN = 8.0
+#: Iterations of the terminal flips' refit (only the joints that move the terminal bodies are free).
+TERMINAL_ITER = 8
+
+
+def _terminal_edges(prob: Problem):
+    """``(Edge, dof mask)`` of each :data:`TERMINAL_BODIES` body whose two ends are clicked, neither forced
+    nor marked parallel by the artist; the mask frees the DOFs of the joint that moves it."""
+    clicked = set(prob.sites)
+    out = []
+    for body in TERMINAL_BODIES:
+        a, b = sk.segment_sites(body)
+        if a not in clicked or b not in clicked or body in prob.forced or body in prob.parallel:
+            continue
+        dofs = np.array([d.joint == sk.segment(body).joint for d in sk.DOFS])
+        out.append((Edge(sk.site_index(a), sk.site_index(b), sk.site_chain(b), body, 0.0, branch=False), dofs))
+    return out
+
+
+def terminal_signs(prob: Problem, X, R_ref):
+    """Each lane with the depth signs of its terminal bodies (a hand past its wrist, a toe past its ankle) that
+    its rank key prefers.
+
+    The clicks fix a terminal body's image but not whether it points toward or away from the camera; the fit
+    keeps whichever side it started on.  Each body out of the image plane is refitted to its reflected depth
+    (its joint alone is free), and each lane takes every flip that lowers its :attr:`Hypothesis.rank_key`
+    (the pose prior decides, the clicks and the limits permitting).  The bodies hang from different joints,
+    so the flips combine; the combination is kept only if it is the best of them.
+    """
+    te = _terminal_edges(prob)
+    if not te or not len(X):
+        return X
+    P = pose(prob, X, R_ref)[1]
+    lanes, flips = [], []
+    for t, (e, _) in enumerate(te):
+        dz = P[:, e.j, 2] - P[:, e.i, 2]
+        out = np.abs(dz) > math.sin(math.radians(TERMINAL_MIN_DEG)) * np.linalg.norm(P[:, e.j] - P[:, e.i], axis=1)
+        for b in np.flatnonzero(out):
+            lanes.append(b)
+            flips.append(t)
+    if not lanes:
+        return X
+    lanes, flips = np.array(lanes), np.array(flips)
+    # every lane keeps each terminal body's present depth, but the one it flips
+    targets = np.stack([P[lanes, e.j, 2] - P[lanes, e.i, 2] for e, _ in te], axis=1)
+    targets[np.arange(len(lanes)), flips] *= -1.0
+    free = np.zeros(LAYOUT.size, dtype=bool)
+    free[LAYOUT.theta] = np.any([m for _, m in te], axis=0)
+    prior = None if prob.pose_prior_fit <= 0 else (load_pose_prior(), prob.pose_prior_fit)
+    XV = Objective(prob, R_ref[lanes], [e for e, _ in te], targets, pose_prior=prior).minimise(
+        X[lanes], free, max_iter=TERMINAL_ITER).x
+    keyV = _rank_keys(prob, XV, R_ref[lanes])
+    key0 = _rank_keys(prob, X, R_ref)
+    X = X.copy()
+    for b in range(len(X)):
+        better = [m for m in np.flatnonzero(lanes == b) if keyV[m] < key0[b] - TERMINAL_MARGIN]
+        if not better:
+            continue
+        best = min(better, key=lambda m: keyV[m])
+        both = X[b].copy()
+        for m in better:
+            dofs = te[flips[m]][1]
+            both[LAYOUT.theta][dofs] = XV[m, LAYOUT.theta][dofs]
+        X[b] = XV[best]
+        if len(better) > 1 and _rank_keys(prob, both[None], R_ref[[b]])[0] < keyV[best]:
+            X[b] = both
+    return X
+
+
+def _rank_keys(prob: Problem, X, R_ref):
+    """:attr:`Hypothesis.rank_key` of each lane, its angles clipped onto the limits."""
+    X, cost = _within_limits(prob, X, R_ref)
+    return np.array([h.rank_key for h in describe(prob, X, R_ref, cost)])
+
+
 def _fit_and_polish(prob: Problem, X, R_ref, keep, free_lengths, max_iter):
-    """:func:`refine`, then the final fit to the clicks (least depth off, signs kept), angles clipped."""
+    """:func:`refine`, the terminal bodies' signs (:func:`terminal_signs`), then the final fit to the clicks
+    (least depth off, signs kept), angles clipped."""
     X = refine(prob, X, R_ref, free_lengths=free_lengths, max_iter=max_iter, keep_signs=keep).x
+    if TERMINAL_BODIES:
+        X = terminal_signs(prob, X, R_ref)
     if POLISH_ITER and prob.flat_weight > 0:
         # the scale is freed only where marked segments measure it (Proposition 3.1); without marks least
         # depth's scale is the better guess
@@ -293,7 +380,10 @@ def rebranch(prob: Problem, h: Hypothesis, max_candidates, max_iter=40, free_len
     cand = limb_options(prob2, edges, x[None], h.R_ref[None], base, max_candidates=max_candidates)
     keep = [e for e in edges if e.branch]
     X, cost = _fit_and_polish(prob2, cand.X, cand.R_ref, keep, free_lengths, max_iter)
-    return describe(prob2, X, cand.R_ref, cost, cand.score)
+    # the lengths back as offsets from prob's reference, as every hypothesis of prob holds them (the pinhole
+    # refit, the rescue and the terminal signs re-read them; h.lengths / prob.lengths0 is constant per type)
+    X[:, LAYOUT.lengths] += np.log(h.lengths[FIRST_OF_TYPE] / prob.lengths0[FIRST_OF_TYPE])
+    return describe(prob, X, cand.R_ref, cost, cand.score)
 
 
 def _within_limits(prob: Problem, X, R_ref):
