@@ -28,8 +28,8 @@ from .priors import load_pose_prior
 from .problem import Problem, pose
 from .step3_initial_poses import CHAIN_DOFS, Edge, limb_options, make_edges, start_vector
 
-__all__ = ["Hypothesis", "refine", "describe", "distinct", "mbr_first", "rebranch", "warm_solve", "warm_vector",
-           "flip_edges", "pose_naturalness"]
+__all__ = ["Hypothesis", "refine", "terminal_signs", "describe", "distinct", "mbr_first", "rebranch", "warm_solve",
+           "warm_vector", "flip_edges", "pose_naturalness"]
 
 #: The rank key's weights (:attr:`Hypothesis.rank_key`), fitted by grid search on captured hypotheses
 #: (render_configs/bench.toml, 100 cases x 4 groups; the MBR temperature with them), checked by 2-fold
