@@ -76,10 +76,16 @@ def _rescue(prob: Problem, s0, max_hypotheses, max_candidates, free_lengths, max
         return []
     sub = solve(prob.subset(keep), s0, max_hypotheses=max_hypotheses, max_candidates=max_candidates,
                 free_lengths=free_lengths, max_iter=max_iter, rescue=False)
-    X = np.stack([h.x for h in sub])
-    R = np.stack([h.R_ref for h in sub])
-    edges = [e for e in make_edges(prob, float(LAYOUT.scale(X[:1])[0])) if e.branch]
-    X, cost = s4._fit_and_polish(prob, X, R, edges, free_lengths, max_iter)
+    return _refit(prob, sub, free_lengths, max_iter)
+
+
+def _refit(prob: Problem, hyps, free_lengths, max_iter):
+    """Step 4 on ``prob`` from the hypotheses of another problem (the same person and lengths reference: fewer
+    clicks, another camera), each held to its depth signs."""
+    X = np.stack([h.x for h in hyps])
+    R = np.stack([h.R_ref for h in hyps])
+    keep = [e for e in make_edges(prob, float(LAYOUT.scale(X[:1])[0])) if e.branch]
+    X, cost = s4._fit_and_polish(prob, X, R, keep, free_lengths, max_iter)
     return s4.describe(prob, X, R, cost)
 
 
@@ -98,8 +104,4 @@ def _solve_pinhole(prob: Problem, s0, max_hypotheses, max_candidates, free_lengt
     # twice as many orthographic answers as are returned: under the pinhole camera near-copies merge
     hyps = solve(dataclasses.replace(prob, focal_px=math.inf), s0, max_hypotheses=PINHOLE_POOL * max_hypotheses,
                  max_candidates=max_candidates, free_lengths=free_lengths, max_iter=max_iter)
-    X = np.stack([h.x for h in hyps])
-    R = np.stack([h.R_ref for h in hyps])
-    keep = [e for e in make_edges(prob, float(LAYOUT.scale(X[:1])[0])) if e.branch]
-    X, cost = s4._fit_and_polish(prob, X, R, keep, free_lengths, max_iter)
-    return s4.distinct(s4.describe(prob, X, R, cost), max_hypotheses, sites=prob.obs)
+    return s4.distinct(_refit(prob, hyps, free_lengths, max_iter), max_hypotheses, sites=prob.obs)

@@ -13,7 +13,6 @@ The departures from the paper and their measured reasons are in ``docs/solver.md
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -185,7 +184,7 @@ def describe(prob: Problem, X, R_ref, cost, score=None):
     ends = _clicked_segment_ends(prob)
     extent = (np.abs(P[:, ends[1], 2] - P[:, ends[0], 2]).sum(axis=1)
               / np.array([sk.model_stature(l) for l in L]))
-    natural = 2.0 * load_pose_prior().nll(X[:, LAYOUT.theta])        # pose_naturalness, all lanes at once
+    natural = pose_naturalness(X[:, LAYOUT.theta])
     out = []
     for b in range(X.shape[0]):
         pred = prob.camera(s[b], X[b, LAYOUT.translation]).project(P[b, prob.obs])
@@ -206,8 +205,9 @@ def _clicked_segment_ends(prob: Problem):
 
 def pose_naturalness(theta):
     """Twice the learned pose prior's negative log-density of the angles (nats; on the scale of a sum
-    of squared standard deviations, like the other rank terms)."""
-    return 2.0 * float(load_pose_prior().nll(np.asarray(theta, float)))
+    of squared standard deviations, like the other rank terms): a float for one pose (41,), an array for
+    poses (n, 41), scored in one call."""
+    return 2.0 * load_pose_prior().nll(np.asarray(theta, float))
 
 
 def distinct(hyps, max_hypotheses, sites=None):
@@ -302,18 +302,14 @@ def terminal_signs(prob: Problem, X, R_ref):
     if not te or not len(X):
         return X
     P = pose(prob, X, R_ref)[1]
-    lanes, flips = [], []
-    for t, (e, _) in enumerate(te):
-        dz = P[:, e.j, 2] - P[:, e.i, 2]
-        out = np.abs(dz) > math.sin(math.radians(TERMINAL_MIN_DEG)) * np.linalg.norm(P[:, e.j] - P[:, e.i], axis=1)
-        for b in np.flatnonzero(out):
-            lanes.append(b)
-            flips.append(t)
-    if not lanes:
+    dz = np.stack([P[:, e.j, 2] - P[:, e.i, 2] for e, _ in te], axis=1)                        # (B, T)
+    seg = np.stack([np.linalg.norm(P[:, e.j] - P[:, e.i], axis=1) for e, _ in te], axis=1)
+    # one variant lane per (body, lane) out of the image plane, body by body
+    flips, lanes = np.nonzero((np.abs(dz) > math.sin(math.radians(TERMINAL_MIN_DEG)) * seg).T)
+    if not len(lanes):
         return X
-    lanes, flips = np.array(lanes), np.array(flips)
-    # every lane keeps each terminal body's present depth, but the one it flips
-    targets = np.stack([P[lanes, e.j, 2] - P[lanes, e.i, 2] for e, _ in te], axis=1)
+    # every variant keeps each terminal body's present depth, but the one it flips
+    targets = dz[lanes]
     targets[np.arange(len(lanes)), flips] *= -1.0
     free = np.zeros(LAYOUT.size, dtype=bool)
     free[LAYOUT.theta] = np.any([m for _, m in te], axis=0)
@@ -347,9 +343,8 @@ def _rank_keys(prob: Problem, X, R_ref):
 def _fit_and_polish(prob: Problem, X, R_ref, keep, free_lengths, max_iter):
     """:func:`refine`, the terminal bodies' signs (:func:`terminal_signs`), then the final fit to the clicks
     (least depth off, signs kept), angles clipped."""
-    X = refine(prob, X, R_ref, free_lengths=free_lengths, max_iter=max_iter, keep_signs=keep).x
-    if TERMINAL_BODIES:
-        X = terminal_signs(prob, X, R_ref)
+    X = terminal_signs(prob, refine(prob, X, R_ref, free_lengths=free_lengths, max_iter=max_iter, keep_signs=keep).x,
+                       R_ref)
     if POLISH_ITER and prob.flat_weight > 0:
         # the scale is freed only where marked segments measure it (Proposition 3.1); without marks least
         # depth's scale is the better guess
