@@ -2,16 +2,17 @@
 #
 # .venv                the dev venv: Python 3.11, bpy 5.0.1 (Blender 5.0), numpy/scipy, the harness (requirements.txt)
 # .venv-bpy4.2/4.5     Blender 4.2 LTS / 4.5 LTS test tiers: Python 3.11 (requirements-bpy4.2.txt, -bpy4.5.txt)
-# .venv-bpy5.3         Blender 5.3 test tier: Python 3.13 (requirements-bpy5.3.txt)
+# .venv-bpy5.1/5.2/5.3 Blender 5.1, 5.2, 5.3 test tiers: Python 3.13 (requirements-bpy5.1.txt, ...)
 # The Blender tiers hold only bpy, its numpy, pytest and hypothesis: the add-on's SciPy comes from the zip, as in Blender.
 PYTHON ?= python3.11
-# Python 3.13 for the Blender 5.3 tier: python3.13 on PATH, else pyenv's (its shim fails unless 3.13 is selected).
+# Python 3.13 for the Blender 5.1-5.3 tiers: python3.13 on PATH, else pyenv's (its shim fails unless 3.13 is selected).
 PYTHON313 ?= $(shell for p in python3.13 $$(pyenv root 2>/dev/null)/versions/3.13*/bin/python3.13; do \
                  $$p -c 'import sys; assert sys.version_info[:2] == (3, 13); print(sys.executable)' 2>/dev/null && break; done)
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-BLENDER_TIERS := 4.2 4.5 5.3
+BLENDER_TIERS := 4.2 4.5 5.1 5.2 5.3
+PY313_TIERS := 5.1 5.2 5.3
 
 .PHONY: eval test test-fast test-blender bench extension clean venv $(addprefix test-blender-,$(BLENDER_TIERS))
 
@@ -29,15 +30,15 @@ $(STAMP): requirements.txt
 	.venv-bpy$*/bin/python -m pip install --quiet -r $<
 	touch $@
 
-.venv-bpy5.3/.installed: requirements-bpy5.3.txt
-	test -x .venv-bpy5.3/bin/python || $(PYTHON313) -m venv .venv-bpy5.3
-	.venv-bpy5.3/bin/python -m pip install --quiet -r $<
+.venv-bpy5.1/.installed .venv-bpy5.2/.installed .venv-bpy5.3/.installed: .venv-bpy%/.installed: requirements-bpy%.txt
+	test -x .venv-bpy$*/bin/python || $(PYTHON313) -m venv .venv-bpy$*
+	.venv-bpy$*/bin/python -m pip install --quiet -r $<
 	touch $@
 
 eval: $(STAMP)
 	$(PY) -m evaluation run render_configs/default.toml
 
-# Everything once in the dev venv (numpy tests, harness, Blender 5.0 tier), then the Blender tier on 4.2, 4.5, 5.3.
+# Everything once in the dev venv (numpy tests, harness, Blender 5.0 tier), then the Blender tier on 4.2, 4.5, 5.1, 5.2, 5.3.
 test: $(STAMP)
 	$(PY) -m pytest -q
 	$(MAKE) --no-print-directory test-blender
@@ -51,12 +52,12 @@ test-blender: extension $(addprefix test-blender-,$(BLENDER_TIERS))
 test-blender-4.2 test-blender-4.5: test-blender-%: .venv-bpy%/.installed
 	ANTHROPOSE_EXTENSION_ZIP=$$(ls $(CURDIR)/dist/anthropose-*-linux_x64.zip | tail -1) .venv-bpy$*/bin/python -m pytest -q -p no:cacheprovider tests/blender
 
-test-blender-5.3:
+$(addprefix test-blender-,$(PY313_TIERS)): test-blender-%:
 	@if [ -z "$(PYTHON313)" ]; then \
-	  echo "make test: no Python 3.13 on this machine (python3.13 or pyenv): SKIPPING the Blender 5.3 tier only. Install Python 3.13 or pass PYTHON313=/path/to/python3.13 to run it."; \
+	  echo "make test: no Python 3.13 on this machine (python3.13 or pyenv): SKIPPING the Blender $* tier only. Install Python 3.13 or pass PYTHON313=/path/to/python3.13 to run it."; \
 	else \
-	  $(MAKE) --no-print-directory .venv-bpy5.3/.installed && \
-	  ANTHROPOSE_EXTENSION_ZIP=$$(ls $(CURDIR)/dist/anthropose-*-linux_x64.zip | tail -1) .venv-bpy5.3/bin/python -m pytest -q -p no:cacheprovider tests/blender; \
+	  $(MAKE) --no-print-directory .venv-bpy$*/.installed && \
+	  ANTHROPOSE_EXTENSION_ZIP=$$(ls $(CURDIR)/dist/anthropose-*-linux_x64.zip | tail -1) .venv-bpy$*/bin/python -m pytest -q -p no:cacheprovider tests/blender; \
 	fi
 
 bench: $(STAMP)

@@ -3,10 +3,12 @@
 bpy can be imported once per process and must not be imported by the
 pure-numpy tests, so it is imported inside the fixtures here.  The user
 resources (where extensions get installed) point at a temporary directory,
-set before bpy's first import.
+set before bpy's first import, and removed when the run ends.
 """
 
+import atexit
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -15,8 +17,11 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-if "bpy" not in sys.modules:
-    os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="anthropose-blender-"))
+if "bpy" not in sys.modules and "BLENDER_USER_RESOURCES" not in os.environ:
+    # removed at exit: each run installs the extension and its SciPy here (~70 MB)
+    _resources = tempfile.mkdtemp(prefix="anthropose-blender-")
+    os.environ["BLENDER_USER_RESOURCES"] = _resources
+    atexit.register(shutil.rmtree, _resources, ignore_errors=True)
 
 PKG = "bl_ext.user_default.anthropose"
 
