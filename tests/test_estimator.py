@@ -227,13 +227,13 @@ def test_a_hand_or_toe_the_clicks_cannot_see_takes_the_side_the_priors_prefer():
 
 
 def test_a_rescue_starts_from_the_joint_centres_and_fits_every_click(monkeypatch):
-    """solver._rescue (forced here on every solve): Steps 3-4 on the LSP/MPII clicks alone, then every click
-    refitted; its answers are described on every click and land on them.  An observation with nothing but
-    those sites has nothing to leave out."""
+    """solver._rescue (forced here on every solve): Step 3 without the robust loss, and Steps 3-4 on the
+    LSP/MPII clicks alone, then every click refitted; its answers are described on every click and land on
+    them.  An observation with nothing but those sites has nothing to leave out: only the first restart."""
     from anthropose_addon.estimator import solver
     from anthropose_addon.estimator.keypoints import LSP_JOINT_SITES
-    seen = []
-    real = solver._rescue
+    seen, subsets = [], []
+    real, real_subset = solver._rescue, Problem.subset
 
     def spy(prob, *a, **k):
         out = real(prob, *a, **k)
@@ -241,16 +241,48 @@ def test_a_rescue_starts_from_the_joint_centres_and_fits_every_click(monkeypatch
         return out
     monkeypatch.setattr(solver, "_rescue", spy)
     monkeypatch.setattr(solver, "RESCUE_RMS_PX", 1e-6)
+    monkeypatch.setattr(Problem, "subset", lambda self, keep: subsets.append(len(keep)) or real_subset(self, keep))
     obs, L, th, P, R, q = synthetic(3, noise=1.0)
     estimate(obs)
     assert len(seen) == 1                       # the sub-solve does not rescue in turn
     n, hyps = seen[0]
     assert n == len(obs["landmarks"]) and hyps and all(h.n_obs == n for h in hyps)
     assert min(h.rms_px for h in hyps) < 3.0
-    seen.clear()
+    assert subsets == [len(LSP_JOINT_SITES)]
+    seen.clear(), subsets.clear()
     estimate(dict(obs, landmarks={s: obs["landmarks"][s] for s in LSP_JOINT_SITES},
                   parallel=[g for g in obs["parallel"] if all(e in LSP_JOINT_SITES for e in sk.segment_sites(g))]))
-    assert seen == [(len(LSP_JOINT_SITES), [])]
+    assert subsets == [] and len(seen) == 1
+    n, hyps = seen[0]
+    assert n == len(LSP_JOINT_SITES) and hyps and all(h.n_obs == n for h in hyps)
+
+
+def test_limbs_far_from_their_neutral_start_are_reached():
+    """Knees tucked above the hips and arms overhead, the body leaning back nearly square to the camera (a
+    climber hanging from a bar; bench-like front views of CMU's playground clips fail this way): exact clicks,
+    LSP's 14 and every site, 3 subjects.  Step 3 starts each limb at its neutral pose, 100-200 px from these
+    clicks, where the robust loss barely pulls; before the rescue's non-robust Step 3 (solver._rescue), seed 0
+    ended at 62 px RMS (LSP) and 29 px (every site), both knees given up.  Measured with the rescue on seeds
+    0-7: at most 4.4 px RMS (median 1.7); the knees within 1 px but one (8 px, seed 4 with every site, whose
+    1.9 px RMS does not call the rescue)."""
+    from anthropose_addon.estimator.keypoints import LSP_JOINT_SITES
+    rms, knee = [], []
+    for seed in range(3):
+        obs, L, th, P, R, q = synthetic(seed)
+        th = th.copy()
+        for dof, deg in (("lh.flexion", 115), ("rh.flexion", 110), ("lk.flexion", 125), ("rk.flexion", 120),
+                         ("ls.flexion", 165), ("rs.flexion", 160), ("wt.flexion", 20)):
+            th[sk.DOF_IDS.index(dof)] = math.radians(deg)
+        R = _rot([1, 0, 0], -0.5) @ _rot([0, 1, 0], 0.15 * (seed - 4))
+        P = kin.forward(L, th, R)
+        uv = np.column_stack([500 + 500 * P[:, 0], 500 - 500 * P[:, 1]])
+        for sites in (LSP_JOINT_SITES, tuple(obs["landmarks"])):
+            h = estimate({"landmarks": {s: uv[sk.site_index(s)].tolist() for s in sites},
+                          "image": obs["image"]})["hypotheses"][0]
+            rms.append(h["rms_px"])
+            knee.append(max(math.hypot(*h["residuals_px"][s]) for s in ("lk", "rk")))
+    assert max(rms) < 6.0, rms
+    assert max(knee) < 3.0, knee
 
 
 def _zoomed(obs, k):

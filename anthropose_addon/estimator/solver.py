@@ -48,14 +48,7 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
     """
     if optimise and math.isfinite(prob.focal_px):
         return _solve_pinhole(prob, s0, max_hypotheses, max_candidates, free_lengths, max_iter)
-    t0 = initial_translation(prob)
-    cand = initial_poses(prob, s0, t0, max_candidates=max(max_candidates, max_hypotheses))
-    if optimise:
-        keep = [e for e in cand.lanes["edges"] if e.branch]
-        X, cost = s4._fit_and_polish(prob, cand.X, cand.R_ref, keep, free_lengths, max_iter)
-    else:
-        X, cost = s4._within_limits(prob, cand.X, cand.R_ref)
-    hyps = s4.describe(prob, X, cand.R_ref, cost, cand.score)
+    hyps = _steps_3_4(prob, s0, max(max_candidates, max_hypotheses), optimise, free_lengths, max_iter)
     if optimise and s4.REBRANCH_CANDIDATES:
         hyps += s4.rebranch(prob, min(hyps, key=lambda h: h.rank_key), s4.REBRANCH_CANDIDATES, max_iter=max_iter,
                             free_lengths=free_lengths)
@@ -64,19 +57,40 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
     return s4.distinct(hyps, max_hypotheses, sites=prob.obs)
 
 
-def _rescue(prob: Problem, s0, max_hypotheses, max_candidates, free_lengths, max_iter):
-    """Steps 3-4 on the :data:`RESCUE_SITES` clicks alone, each answer refitted to every click (Step 4).
+def _steps_3_4(prob: Problem, s0, max_candidates, optimise, free_lengths, max_iter, step3_prob=None):
+    """Step 3's candidates (solved on ``step3_prob``, default ``prob``), then Step 4 on ``prob`` (or, without
+    ``optimise``, the candidates clipped onto the limits): hypotheses."""
+    cand = initial_poses(step3_prob or prob, s0, initial_translation(prob), max_candidates=max_candidates)
+    if optimise:
+        keep = [e for e in cand.lanes["edges"] if e.branch]
+        X, cost = s4._fit_and_polish(prob, cand.X, cand.R_ref, keep, free_lengths, max_iter)
+    else:
+        X, cost = s4._within_limits(prob, cand.X, cand.R_ref)
+    return s4.describe(prob, X, cand.R_ref, cost, cand.score)
 
-    A short segment's click (a hand, a toe) that the initial lengths cannot reach can leave every Step-3
-    start in a basin where the robust loss gives up a joint instead (bench case 257: the ankles 85 px off, the
-    toes on their clicks); the joint centres alone are fitted, and from there the rest of the clicks are.
+
+def _rescue(prob: Problem, s0, max_hypotheses, max_candidates, free_lengths, max_iter):
+    """Two restarts for a fit that missed the clicks; their hypotheses join the list.
+
+    - Step 3 without the robust loss, Step 4 with it (the first stage of graduated non-convexity). Step 3
+      starts every limb at its neutral pose; a limb the clicks put far from it (knees tucked above the hips,
+      arms overhead) has its clicks 100-200 px away at the start, where the Cauchy loss pulls with a force of
+      c^2/e and the limits and the pose prior hold the limb down (a front-view bench case: both knees given
+      up, 47 px RMS).  Not used for every solve: on the orthographic bench it changed the top-1 both ways
+      (docs/solver.md, "A fit that missed the clicks is rescued").
+    - Steps 3-4 on the :data:`RESCUE_SITES` clicks alone, each answer refitted to every click (Step 4). A short
+      segment's click (a hand, a toe) that the initial lengths cannot reach can leave every Step-3 start in a
+      basin where the robust loss gives up a joint instead (bench case 257: the ankles 85 px off, the toes on
+      their clicks); the joint centres alone are fitted, and from there the rest of the clicks are.
     """
+    n = max(max_candidates, max_hypotheses)
+    out = _steps_3_4(prob, s0, n, True, free_lengths, max_iter, step3_prob=dataclasses.replace(prob, robust_px=0.0))
     keep = [k for k, s in enumerate(prob.sites) if s in RESCUE_SITES]
-    if len(keep) < 3 or len(keep) == len(prob.sites):
-        return []
-    sub = solve(prob.subset(keep), s0, max_hypotheses=max_hypotheses, max_candidates=max_candidates,
-                free_lengths=free_lengths, max_iter=max_iter, rescue=False)
-    return _refit(prob, sub, free_lengths, max_iter)
+    if 3 <= len(keep) < len(prob.sites):
+        sub = solve(prob.subset(keep), s0, max_hypotheses=max_hypotheses, max_candidates=max_candidates,
+                    free_lengths=free_lengths, max_iter=max_iter, rescue=False)
+        out += _refit(prob, sub, free_lengths, max_iter)
+    return out
 
 
 def _refit(prob: Problem, hyps, free_lengths, max_iter):
