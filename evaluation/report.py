@@ -60,11 +60,20 @@ BOOTSTRAP_SEED = 20011
 BOOTSTRAP_RESAMPLES = 1000
 
 
+#: The parts of the repository whose edits change a report's figures.
+CODE_PATHS = ("anthropose_addon", "evaluation")
+
+
 def package_version() -> dict:
     v = {"anthropose": tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["version"]}
     try:
         v["git"] = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
                                   text=True, timeout=5).stdout.strip()
+        # a figure measured on edited code is not the commit's: say so (the code that makes the figures only)
+        changed = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no", "--",
+                                  *CODE_PATHS], capture_output=True, text=True, timeout=5).stdout.strip()
+        if v["git"] and changed:
+            v["git_dirty"] = True
     except (OSError, subprocess.SubprocessError):
         pass
     if "bpy" in sys.modules:
@@ -74,8 +83,10 @@ def package_version() -> dict:
 
 
 def version_text(v: dict) -> str:
-    """``anthropose 0.1.0 (git 20fe0f7), Blender 5.0.1, numpy 1.26.4``."""
-    s = f"anthropose {v.get('anthropose', '?')}" + (f" (git {v['git']})" if v.get("git") else "")
+    """``anthropose 0.1.0 (git 20fe0f7), Blender 5.0.1, numpy 1.26.4``; ``(git 20fe0f7 with uncommitted changes)``
+    when the code that makes the figures was edited since that commit."""
+    dirty = " with uncommitted changes" if v.get("git_dirty") else ""
+    s = f"anthropose {v.get('anthropose', '?')}" + (f" (git {v['git']}{dirty})" if v.get("git") else "")
     extra = [f"{name} {v[k]}" for k, name in (("blender", "Blender"), ("numpy", "numpy")) if v.get(k)]
     return ", ".join([s] + extra)
 

@@ -424,3 +424,29 @@ def test_paper_config_report_puts_tables_5_and_6_beside_ours(tmp_path):
     assert f"| la | {R.PAPER_TABLE6_PE['la']:.2f} | {t0['joint_pe']['la']:.2f} |" in md
     html = (tmp_path / "report.html").read_text()
     assert "<code>poses.kind = &quot;table6&quot;</code>" in html
+
+
+def test_a_report_of_edited_code_says_so(tmp_path, monkeypatch):
+    """The version line names the commit, and says when the code that makes the figures was edited since."""
+    import shutil
+    import subprocess
+    from evaluation import report
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    (tmp_path / "evaluation").mkdir()
+    (tmp_path / "pyproject.toml").write_text('[project]\nversion = "9.9"\n')
+    (tmp_path / "evaluation" / "x.py").write_text("a = 1\n")
+    (tmp_path / "notes.md").write_text("x\n")
+    git = ["git", "-C", str(tmp_path), "-c", "user.name=t", "-c", "user.email=t@t"]
+    for args in (["init", "-q"], ["add", "-A"], ["commit", "-qm", "x"]):
+        subprocess.run(git + args, check=True, capture_output=True)
+    monkeypatch.setattr(report, "REPO", tmp_path)
+    clean = report.package_version()
+    assert clean["git"] and "git_dirty" not in clean
+    assert report.version_text(clean).startswith(f"anthropose 9.9 (git {clean['git']}), ")   # Blender if imported
+    (tmp_path / "notes.md").write_text("edited docs do not change a figure\n")
+    assert "git_dirty" not in report.package_version()
+    (tmp_path / "evaluation" / "x.py").write_text("a = 2\n")
+    dirty = report.package_version()
+    assert dirty["git_dirty"] is True
+    assert f"(git {dirty['git']} with uncommitted changes)" in report.version_text(dirty)
