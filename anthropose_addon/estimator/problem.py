@@ -8,6 +8,7 @@ laid out as :data:`.layout.LAYOUT`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -112,6 +113,27 @@ class Problem:
         for seg, sign in self.forced.items():
             sg = sk.segment(seg)
             self.forced_pairs.append((_SITE[sg.proximal], _SITE[sg.distal], int(sign)))
+
+    @functools.cached_property
+    def rest0(self) -> np.ndarray:
+        """The rest pose's sites (25, 3) at the initial lengths, read-only (Step 3 reads it per depth edge)."""
+        P = sk.rest_sites(self.lengths0)
+        P.setflags(write=False)
+        return P
+
+    @functools.cached_property
+    def clicked_pairs(self) -> tuple:
+        """Consecutive clicked sites ``(body, a, b, D, d)`` of every rigid body (:data:`.skeleton.RIGID_BODIES`
+        order): D their distance in the rest pose at the initial lengths, d on the image (pixels).  Step 3's
+        depth edges (§4.4) and initial scale read them; a drag's re-solve makes the edges three times."""
+        clicked = {n: self.uv[k] for k, n in enumerate(self.sites)}
+        rest, out = self.rest0, []
+        for body in sk.RIGID_BODIES:
+            m = [n for n in body.sites if n in clicked]
+            for a, b in zip(m, m[1:]):
+                out.append((body, a, b, float(np.linalg.norm(rest[_SITE[b]] - rest[_SITE[a]])),
+                            float(np.linalg.norm(clicked[b] - clicked[a]))))
+        return tuple(out)
 
     def lengths(self, X) -> np.ndarray:
         """Segment lengths (B, 22) of parameter vectors ``X`` (B, size): ``L = L_init exp(u_type)``."""

@@ -88,15 +88,6 @@ class Candidates:
     lanes: dict = None     # the initial-pose batch, for diagnostics
 
 
-def _clicked_pairs(prob: Problem, rest):
-    """Consecutive clicked sites ``(body, a, b, D)`` of every rigid body, D their rest distance."""
-    clicked = set(prob.sites)
-    for body in sk.RIGID_BODIES:
-        m = [n for n in body.sites if n in clicked]
-        for a, b in zip(m, m[1:]):
-            yield body, a, b, float(np.linalg.norm(rest[_SITE[b]] - rest[_SITE[a]]))
-
-
 def make_edges(prob: Problem, s, branch_ratio=0.08, branch_minor=False):
     """Depth edges between consecutive clicked sites of each rigid body (§4.4's two solutions per segment).
 
@@ -114,11 +105,9 @@ def make_edges(prob: Problem, s, branch_ratio=0.08, branch_minor=False):
     list of Edge
         In the order of :data:`.skeleton.RIGID_BODIES`.
     """
-    rest = sk.rest_sites(prob.lengths0)
-    clicked = {n: prob.uv[k] for k, n in enumerate(prob.sites)}
     edges = []
-    for body, a, b, D in _clicked_pairs(prob, rest):
-        d = float(np.linalg.norm(clicked[b] - clicked[a])) / s
+    for body, a, b, D, d in prob.clicked_pairs:
+        d = d / s
         dz = math.sqrt(max(D * D - d * d, 0.0))
         is_segment = sk.segment_sites(body.id) == (a, b)
         parallel = is_segment and body.id in prob.parallel   # the mark is about the segment only
@@ -143,7 +132,7 @@ def initial_scale(prob: Problem, parallel_segments):
     s, s_min : float
     """
     clicked = {n: prob.uv[k] for k, n in enumerate(prob.sites)}
-    rest = sk.rest_sites(prob.lengths0)
+    rest = prob.rest0
     fit_scales, h_par, L_par = [], 0.0, 0.0
     for seg in SCALE_SEGMENTS:
         a, b = sk.segment_sites(seg)
@@ -156,8 +145,7 @@ def initial_scale(prob: Problem, parallel_segments):
             h_par += h
             L_par += D
     if not fit_scales:   # no long segment clicked: any rigid pair will do
-        fit_scales = [float(np.linalg.norm(clicked[b] - clicked[a])) / D
-                      for _, a, b, D in _clicked_pairs(prob, rest) if D > 0]
+        fit_scales = [d / D for _, a, b, D, d in prob.clicked_pairs if D > 0]
     # The initial lengths are only estimates (a few % per segment), so the bound is taken from the
     # second-largest ratio with 8 % slack rather than from the single largest.
     fit_scales.sort()
@@ -216,7 +204,7 @@ def torso_hypotheses(prob: Problem, s, t, edges):
     targets : ndarray, shape (len(seeds), len(edges))
         Signed depth targets (the forced edges' and the torso's; zero elsewhere).
     """
-    rest = sk.rest_sites(prob.lengths0)
+    rest = prob.rest0
     xy = ScaledOrthographic(s, t).unproject(prob.uv)
     idx = {n: k for k, n in enumerate(prob.sites)}
     torso = [k for k, e in enumerate(edges) if e.chain == TORSO]
