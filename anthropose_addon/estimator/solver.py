@@ -77,7 +77,7 @@ def _rescue(prob: Problem, s0, max_hypotheses, max_candidates, free_lengths, max
       arms overhead) has its clicks 100-200 px away at the start, where the Cauchy loss pulls with a force of
       c^2/e and the limits and the pose prior hold the limb down (a front-view bench case: both knees given
       up, 47 px RMS).  Not used for every solve: on the orthographic bench it changed the top-1 both ways
-      (docs/solver.md, "A fit that missed the clicks is rescued").
+      (docs/solver.md, "the rescue's first restart").
     - Steps 3-4 on the :data:`RESCUE_SITES` clicks alone, each answer refitted to every click (Step 4). A short
       segment's click (a hand, a toe) that the initial lengths cannot reach can leave every Step-3 start in a
       basin where the robust loss gives up a joint instead (bench case 257: the ankles 85 px off, the toes on
