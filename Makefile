@@ -1,7 +1,7 @@
 # Anthropose: every target sets up its venv from pinned versions first.
 #
 # .venv                the dev venv: Python 3.11, bpy 5.0.1 (Blender 5.0), numpy/scipy, the harness (requirements.txt)
-# .venv-bpy4.2/4.5     Blender 4.2 LTS / 4.5 LTS test tiers: Python 3.11 (requirements-bpy4.2.txt, -bpy4.5.txt)
+# .venv-bpy4.2-4.5     Blender 4.2 LTS, 4.3, 4.4, 4.5 LTS test tiers: Python 3.11 (requirements-bpy4.2.txt, ...)
 # .venv-bpy5.1/5.2/5.3 Blender 5.1, 5.2, 5.3 test tiers: Python 3.13 (requirements-bpy5.1.txt, ...)
 # The Blender tiers hold only bpy, its numpy, pytest and hypothesis: the add-on's SciPy comes from the zip, as in Blender.
 PYTHON ?= python3.11
@@ -11,7 +11,8 @@ PYTHON313 ?= $(shell for p in python3.13 $$(pyenv root 2>/dev/null)/versions/3.1
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-BLENDER_TIERS := 4.2 4.5 5.1 5.2 5.3
+BLENDER_TIERS := 4.2 4.3 4.4 4.5 5.1 5.2 5.3
+PY311_TIERS := 4.2 4.3 4.4 4.5
 PY313_TIERS := 5.1 5.2 5.3
 
 .PHONY: eval test test-fast test-blender bench extension clean venv $(addprefix test-blender-,$(BLENDER_TIERS))
@@ -25,12 +26,12 @@ $(STAMP): requirements.txt
 	$(PY) -m pip install --quiet -r requirements.txt
 	touch $(STAMP)
 
-.venv-bpy4.2/.installed .venv-bpy4.5/.installed: .venv-bpy%/.installed: requirements-bpy%.txt
+$(foreach v,$(PY311_TIERS),.venv-bpy$(v)/.installed): .venv-bpy%/.installed: requirements-bpy%.txt
 	test -x .venv-bpy$*/bin/python || $(PYTHON) -m venv .venv-bpy$*
 	.venv-bpy$*/bin/python -m pip install --quiet -r $<
 	touch $@
 
-.venv-bpy5.1/.installed .venv-bpy5.2/.installed .venv-bpy5.3/.installed: .venv-bpy%/.installed: requirements-bpy%.txt
+$(foreach v,$(PY313_TIERS),.venv-bpy$(v)/.installed): .venv-bpy%/.installed: requirements-bpy%.txt
 	test -x .venv-bpy$*/bin/python || $(PYTHON313) -m venv .venv-bpy$*
 	.venv-bpy$*/bin/python -m pip install --quiet -r $<
 	touch $@
@@ -38,7 +39,7 @@ $(STAMP): requirements.txt
 eval: $(STAMP)
 	$(PY) -m evaluation run render_configs/default.toml
 
-# Everything once in the dev venv (numpy tests, harness, Blender 5.0 tier), then the Blender tier on 4.2, 4.5, 5.1, 5.2, 5.3.
+# Everything once in the dev venv (numpy tests, harness, Blender 5.0 tier), then the Blender tier on 4.2-4.5 and 5.1-5.3.
 test: $(STAMP)
 	$(PY) -m pytest -q
 	$(MAKE) --no-print-directory test-blender
@@ -49,7 +50,7 @@ test-fast: $(STAMP)
 # The real-Blender tier (tests/blender/) on the other Blender versions, installing one zip built from this tree.
 test-blender: extension $(addprefix test-blender-,$(BLENDER_TIERS))
 
-test-blender-4.2 test-blender-4.5: test-blender-%: .venv-bpy%/.installed
+$(addprefix test-blender-,$(PY311_TIERS)): test-blender-%: .venv-bpy%/.installed
 	ANTHROPOSE_EXTENSION_ZIP=$$(ls $(CURDIR)/dist/anthropose-*-linux_x64.zip | tail -1) .venv-bpy$*/bin/python -m pytest -q -p no:cacheprovider tests/blender
 
 $(addprefix test-blender-,$(PY313_TIERS)): test-blender-%:

@@ -602,9 +602,9 @@ def test_overlay_geometry_and_gpu(addon):
         px = np.array(fb.read_color(30, 30, 4, 4, 4, 0, "FLOAT").to_list()).reshape(-1, 4)
         far = np.array(fb.read_color(8, 2, 4, 4, 4, 0, "FLOAT").to_list()).reshape(-1, 4)
     off.free()
-    if bpy.app.version[:2] == (4, 2) and not px.any():
-        pytest.skip("bpy 4.2's headless GPU context cannot draw offscreen (EGL_BAD_MATCH, nothing drawn): the "
-                    "overlay geometry is checked above, its drawing on bpy 4.5, 5.0 and 5.3")
+    if bpy.app.version[:2] < (4, 5) and not px.any():
+        pytest.skip(f"bpy {bpy.app.version_string}'s headless GPU context cannot draw offscreen (EGL_BAD_MATCH, "
+                    "nothing drawn; 4.2-4.4): the overlay geometry is checked above, its drawing on bpy 4.5 and 5.x")
     assert (px[:, 1] > 0.5).any() and (px[:, 0] < 0.5).all()  # green dot
     assert (far[:, 0] > 0.8).any() and (far[:, 1] < 0.5).all()  # the far click's red ring
 
