@@ -3,7 +3,7 @@
 bpy can be imported once per process and must not be imported by the
 pure-numpy tests, so it is imported inside the fixtures here.  The user
 resources (where extensions get installed) point at a temporary directory,
-set before bpy's first import, and removed when the run ends.
+set before bpy's first import; the next run removes it (Blender writes into it at exit).
 """
 
 import atexit
@@ -17,11 +17,31 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
+_PREFIX = "anthropose-blender-"
+
+
+def _remove_stale_resources():
+    """Remove the user-resource directories of earlier runs whose process is gone.  Blender writes into its own
+    at exit, after every Python hook, so a run cannot remove its own (44 KB; a killed run's holds the installed
+    extension and its SciPy, ~70 MB)."""
+    for d in Path(tempfile.gettempdir()).glob(_PREFIX + "*"):
+        try:
+            pid = int(d.name[len(_PREFIX):].split("-")[0])
+            os.kill(pid, 0)
+        except ValueError:
+            continue          # not one of ours (no pid in the name)
+        except ProcessLookupError:
+            shutil.rmtree(d, ignore_errors=True)
+        except PermissionError:
+            pass              # alive, another user's
+
+
 if "bpy" not in sys.modules and "BLENDER_USER_RESOURCES" not in os.environ:
-    # removed at exit: each run installs the extension and its SciPy here (~70 MB)
-    _resources = tempfile.mkdtemp(prefix="anthropose-blender-")
+    _remove_stale_resources()
+    _resources = tempfile.mkdtemp(prefix=f"{_PREFIX}{os.getpid()}-")
     os.environ["BLENDER_USER_RESOURCES"] = _resources
     atexit.register(shutil.rmtree, _resources, ignore_errors=True)
+
 
 PKG = "bl_ext.user_default.anthropose"
 
