@@ -587,7 +587,8 @@ def render_tables(res, rows, ctx, plots, out: Path | None = None, single_file=Fa
         clips = "bench clips (held out from every prior)" if side == "bench" else "prior clips (the tuning side)"
         head = (f"Config `{cfg['name']}` (real-data bench): {len(rows)} trials, truth = the joint centres of the "
                 f"{clips} of {', '.join(cfg['bench']['sources'])} (evaluation/data/mocap_split.toml), {camera}, noise "
-                f"{cfg['observation']['noise_px']} px at {cfg['bench']['person_px']:.0f} px per stature, elevation "
+                f"{cfg['observation']['noise_px']} px at {cfg['bench']['person_px']:.0f} px per stature"
+                f"{' (its SD given in the observation)' if cfg['observation'].get('give_click_sd') else ''}, elevation "
                 f"{cc['elevation_deg']} deg, marks within {cfg['parallel']['threshold_deg']} deg, methods "
                 f"{', '.join(s0)}; {res['elapsed_s']:.0f} s; version {version_text(res['package_version'])}.")
     pc = res["projection_check"]

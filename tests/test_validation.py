@@ -52,6 +52,12 @@ def assert_strict_finite(est):
     (obs(image={"width": 640, "height": 480, "focal_px": 0}), "focal length in pixels"),
     (obs(image={"width": 640, "height": 480, "focal_px": "50mm"}), "must be a number"),
     (obs(image={"width": 640, "height": 480, "focal_px": float("nan")}), "not a finite"),
+    (obs(click_sd_px=0), "'click_sd_px' must be how far a click may be off its site"),
+    (obs(click_sd_px=-2.0), "'click_sd_px' must be how far"),
+    (obs(click_sd_px=float("nan")), "'click_sd_px' must be how far"),
+    (obs(click_sd_px=True), "'click_sd_px' must be how far"),
+    (obs(click_sd_px="3px"), "'click_sd_px' must be how far"),
+    (obs(click_sd_px=1e6), "0.01 to 10000"),
     (obs(image=[640, 480]), "'image' must be"),
     (obs(parallel="LUA"), "'parallel' must be a list"),
     (obs(parallel=[["LUA"]]), "unknown segment"),
@@ -354,6 +360,14 @@ def test_harness_cli_checks_out_before_the_work(tmp_path):
         r = subprocess.run([sys.executable, "-m", "evaluation", "run", str(p), "--out", str(out)],
                            capture_output=True, text=True, cwd=REPO, timeout=120)
         assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_click_sd_is_read_kept_and_written_back():
+    from anthropose_addon.estimator.formats import observation_to_dict, parse_observation
+    o = parse_observation(obs(click_sd_px=4))
+    assert o.click_sd_px == 4.0 and observation_to_dict(o)["click_sd_px"] == 4.0
+    assert parse_observation(observation_to_dict(o)).click_sd_px == 4.0
+    assert parse_observation(obs()).click_sd_px is None and "click_sd_px" not in observation_to_dict(parse_observation(obs()))
 
 
 def test_a_focal_length_is_read_kept_and_written_back():

@@ -70,6 +70,7 @@ class ANTHROPOSE_PT_main(_Panel, bpy.types.Panel):
         row.prop(s, "show_labels")
         col = layout.column(align=True)
         col.prop(s, "stature")
+        col.prop(s, "click_sd_px")
         col.prop(s, "population", text="")
         row = col.row()
         row.scale_y = 1.4

@@ -115,6 +115,14 @@ class AnthroposeSettings(bpy.types.PropertyGroup):
                            description="Standing height of the rig (the photo fixes proportions only)",
                            update=_on_stature)
     population: EnumProperty(name="Population", items=POPULATIONS, default=DEFAULT_POPULATION)
+    click_sd_px: FloatProperty(name="Click Precision", default=0.0, min=0.0, max=10000.0, soft_max=50.0, precision=1,
+                               subtype="PIXEL",
+                               description="How far your clicks may be off the joints, in the photo's pixels (a "
+                                           "standard deviation). 0: careful clicks on a sharp photo (1.5 px for a "
+                                           "person 400 px tall). Raise it for rough clicks, imported annotations "
+                                           "or detector keypoints, a small or blurry photo, joints hidden by "
+                                           "clothes: the estimate then trusts the body's proportions and natural "
+                                           "poses more, instead of tilting limbs to fit the clicks' errors")
     estimate_json: StringProperty(name="Estimate", description="The last estimate (anthropose.estimate/1)")
     hypotheses: CollectionProperty(type=AnthroposeHypothesis)
     hypothesis_index: IntProperty(name="Hypothesis", default=0, min=0, update=_on_hypothesis)

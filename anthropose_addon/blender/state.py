@@ -42,7 +42,8 @@ def observation_from_settings(settings, with_depth=True) -> dict:
              if settings.image_width > 0 and settings.image_height > 0 else None)
     focal = focal_px(settings.focal_35mm, image) if image and settings.focal_35mm > 0 else None
     obs = formats.Observation(landmarks=lms, parallel=tuple(sg.segment for sg in settings.segments if sg.parallel),
-                              population=settings.population, image=image, depth=depth, focal_px=focal)
+                              population=settings.population, image=image, depth=depth, focal_px=focal,
+                              click_sd_px=settings.click_sd_px if settings.click_sd_px > 0 else None)
     return formats.observation_to_dict(obs)
 
 
@@ -148,6 +149,8 @@ def apply_observation(settings, obs: formats.Observation):
         settings.image_width, settings.image_height = obs.image
     if obs.focal_px is not None and obs.image is not None:
         settings.focal_35mm = focal_35mm(obs.focal_px, obs.image)
+    if obs.click_sd_px is not None:
+        settings.click_sd_px = obs.click_sd_px
 
 
 def image_size(settings):

@@ -49,6 +49,9 @@ def main(argv=None) -> int:
     p.add_argument("--focal-px", type=float, default=None, metavar="F",
                    help="the photo's focal length in pixels (focal_mm / sensor_width_mm x image width): every "
                         "observation is then seen through that pinhole camera (image.focal_px)")
+    p.add_argument("--click-sd-px", type=float, default=None, metavar="S",
+                   help="how far a click may be off its joint, a standard deviation in the photo's pixels: every "
+                        "observation's click_sd_px (default: theirs, else 1.5 px for a person 400 px tall)")
     a = p.parse_args(argv)
     if not 1 <= a.max_hypotheses <= 1000:
         print("error: --max-hypotheses must be from 1 to 1000", file=sys.stderr)
@@ -85,6 +88,10 @@ def main(argv=None) -> int:
                       "{\"width\": W, \"height\": H} (with --from mediapipe, give --image-size)", file=sys.stderr)
                 return 2
             obs["image"] = dict(obs["image"], focal_px=a.focal_px)   # range-checked by the parser
+    if a.click_sd_px is not None:
+        for obs in data if isinstance(data, list) else [data]:
+            if isinstance(obs, dict):
+                obs["click_sd_px"] = a.click_sd_px   # range-checked by the parser
     opts = {"method": a.method, "max_hypotheses": a.max_hypotheses}
     status = 0
     if isinstance(data, list):

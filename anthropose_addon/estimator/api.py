@@ -37,6 +37,16 @@ __all__ = ["estimate", "check_options", "METHODS", "MIN_SITES", "REFERENCE_HEIGH
 #: answer: bench, 100 cases x 4 groups, LSP top-1 3.08 -> 4.09 % of stature, worse than flat 4 -> 21 %.  A
 #: smaller person is not magnified: a click is not more precise than a pixel or so however small the person.
 REFERENCE_HEIGHT_PX = 400.0
+#: The SD of a click (pixels at the reference resolution) at which the objective's pixel weights were fitted:
+#: the real-data bench's 1.5 px.  Clicks of another SD weigh ``FITTED_CLICK_SD_PX / SD`` against the priors (the
+#: maximum-a-posteriori weighting): rougher clicks let the pose prior and least depth decide more, instead of depth
+#: being invented to fit their noise (docs/solver.md, "how precise the clicks are").
+FITTED_CLICK_SD_PX = 1.5
+#: The click SD (pixels at the reference resolution) of an observation without ``click_sd_px``: the fitted one.
+#: Twice it (with the proportion prior at half its pull) was measured and not kept: docs/solver.md.
+DEFAULT_CLICK_SD_PX = 1.5
+#: Clicks said to be more precise than this (pixels at the reference resolution) weigh as this.
+MIN_CLICK_SD_PX = 0.5
 
 
 class _SingleThreadBLAS:
@@ -145,6 +155,17 @@ def _build_problem(obs: Observation, o, warnings):
                       focal_px=math.inf if obs.focal_px is None else obs.focal_px,
                       principal=None if obs.focal_px is None else 0.5 * np.array(obs.image, float))
     return prob, s2.covering, s2.ratio_stats, s2.cadre
+
+
+def click_sd_px(obs: Observation, k: float = 1.0) -> float:
+    """The SD of one click at the reference resolution: the observation's ``click_sd_px`` (photo pixels) times
+    ``k`` (the photo's pixels to the reference resolution's), else :data:`DEFAULT_CLICK_SD_PX`."""
+    return DEFAULT_CLICK_SD_PX if obs.click_sd_px is None else float(obs.click_sd_px) * k
+
+
+def click_weight(obs: Observation, k: float = 1.0) -> float:
+    """The weight of the clicks' rows against the priors: :data:`FITTED_CLICK_SD_PX` over the click SD."""
+    return FITTED_CLICK_SD_PX / max(click_sd_px(obs, k), MIN_CLICK_SD_PX)
 
 
 def _check_geometry(obs: Observation, warnings):
@@ -308,22 +329,25 @@ def estimate(observation, **options) -> dict:
     obs = parse_observation(observation)
     warnings = list(obs.warnings)
     _check_geometry(obs, warnings)
-    prob, cover, stats, cadre = _build_problem(obs, o, warnings)
-    pol = policy(o["method"])
-    s0, s_min = so.initial_scale(prob, obs.parallel)
-    # a large person's photo shrunk to the reference resolution (and the camera back in _hypothesis_dict)
-    k = REFERENCE_HEIGHT_PX / s_min if math.isfinite(s_min) and s_min > REFERENCE_HEIGHT_PX else 1.0
-    prob, s0, s_min = prob.rescaled(k), s0 * k, s_min * k
-    if pol.minimum_scale:
-        s0 = s_min
-    if pol.priors:
-        prob.robust_px = s4.ROBUST_FRACTION * s0     # s0: the person's height in pixels, roughly
-        prob.site_weight = definition_weights(prob.sites, s4.ROBUST_FRACTION)
+    # Step 2 as well as the solve with one BLAS thread: the estimate's numbers do not depend on how many threads
+    # the caller's BLAS runs (a dask worker runs one, a forked pool the machine's: the cadre's distance differed
+    # in its last digits)
     with _SingleThreadBLAS():
+        prob, cover, stats, cadre = _build_problem(obs, o, warnings)
+        pol = policy(o["method"])
+        s0, s_min = so.initial_scale(prob, obs.parallel)
+        # a large person's photo shrunk to the reference resolution (and the camera back in _hypothesis_dict)
+        k = REFERENCE_HEIGHT_PX / s_min if math.isfinite(s_min) and s_min > REFERENCE_HEIGHT_PX else 1.0
+        prob, s0, s_min = prob.rescaled(k), s0 * k, s_min * k
+        if pol.minimum_scale:
+            s0 = s_min
+        if pol.priors:
+            prob.robust_px = s4.ROBUST_FRACTION * s0     # s0: the person's height in pixels, roughly
+            prob.site_weight = click_weight(obs, k) * definition_weights(prob.sites, s4.ROBUST_FRACTION)
         hyps = _solve(prob, obs, o, s0, k)
-    if not hyps or not all(np.all(np.isfinite(h.sites)) for h in hyps):
-        raise AnthroposeError("the solver did not converge to a finite pose; check the landmarks for swapped sides")
-    out_h = [_hypothesis_dict(h, r, stats, prob, k) for r, h in enumerate(hyps)]
+        if not hyps or not all(np.all(np.isfinite(h.sites)) for h in hyps):
+            raise AnthroposeError("the solver did not converge to a finite pose; check the landmarks for swapped sides")
+        out_h = [_hypothesis_dict(h, r, stats, prob, k) for r, h in enumerate(hyps)]
     best = out_h[0]
     for seg, sign in obs.depth.items():
         want = "toward" if sign > 0 else "away"
@@ -344,6 +368,8 @@ def estimate(observation, **options) -> dict:
         "cadre_model": cadre,
         "dof_names": {j.id: [d.name for d in j.dofs] for j in sk.JOINTS},
         "warnings": warnings,
+        # the click SD the fit assumed, in the photo's pixels (the observation's, else the default's)
+        "click_sd_px": click_sd_px(obs, k) / k,
         "solve_ms": 1000.0 * (time.perf_counter() - t_start),
         "hypotheses": out_h,
     })

@@ -30,7 +30,7 @@ POPULATION_NAMES = POPULATIONS
 #: The distinct sites a user can click (skeleton's list); ``lc``/``rc`` are accepted too and become ``sp``.
 CLICKABLE_SITES = sk.CLICKABLE_SITES
 
-_KNOWN_KEYS = {"format", "image", "landmarks", "parallel", "population", "depth", "name", "meta"}
+_KNOWN_KEYS = {"format", "image", "landmarks", "parallel", "population", "depth", "name", "meta", "click_sd_px"}
 
 
 @dataclass
@@ -53,6 +53,9 @@ class Observation:
     focal_px : float or None
         The photo's focal length in pixels (``image.focal_px``): the estimate then uses the pinhole camera
         instead of the scaled orthographic one (:class:`.camera.ScaledOrthographic`).
+    click_sd_px : float or None
+        How far a click may be from the site it marks: the standard deviation of a click, in the photo's
+        pixels (``click_sd_px``).  None: the estimator's default (``api.DEFAULT_CLICK_SD_PX``).
     """
 
     landmarks: dict[str, np.ndarray]
@@ -63,6 +66,7 @@ class Observation:
     warnings: list[str] = field(default_factory=list)
     name: str | None = None
     focal_px: float | None = None
+    click_sd_px: float | None = None
 
     @property
     def sites(self) -> tuple[str, ...]:
@@ -140,6 +144,27 @@ def _image_size(im) -> tuple[int, int]:
     if w != int(w) or h != int(h):
         raise ObservationError(f"image size must be whole pixels, got {w:g} x {h:g}")
     return int(w), int(h)
+
+
+#: The range of ``click_sd_px`` (photo pixels): below a hundredth of a pixel nobody clicks, and a click SD of
+#: ten thousand pixels says nothing.
+CLICK_SD_RANGE_PX = (0.01, 1e4)
+
+
+def _click_sd_px(v) -> float | None:
+    """The SD of a click in photo pixels (``click_sd_px``), or None."""
+    if v is None:
+        return None
+    try:
+        sd = _number(v, "click_sd_px")
+    except ObservationError:
+        sd = math.nan
+    lo, hi = CLICK_SD_RANGE_PX
+    if not lo <= sd <= hi:
+        raise ObservationError(f"'click_sd_px' must be how far a click may be off its site, in pixels ({lo:g} to "
+                               f"{hi:g}), got {_short(v)} (about 1-2 px for careful clicks on a sharp photo, more for "
+                               "annotations or detector keypoints; leave it out for the default)")
+    return sd
 
 
 def _focal_px(im) -> float | None:
@@ -316,7 +341,8 @@ def parse_observation(data) -> Observation:
     depth = _parse_depth(data.get("depth"))
 
     return Observation(landmarks=landmarks, parallel=parallel, population=population,
-                       image=image, depth=depth, warnings=warnings, name=name, focal_px=focal)
+                       image=image, depth=depth, warnings=warnings, name=name, focal_px=focal,
+                       click_sd_px=_click_sd_px(data.get("click_sd_px")))
 
 
 def observation_to_dict(obs: Observation) -> dict:
@@ -330,6 +356,8 @@ def observation_to_dict(obs: Observation) -> dict:
             out["image"]["focal_px"] = float(obs.focal_px)
     if obs.depth:
         out["depth"] = {k: ("toward" if v > 0 else "away") for k, v in obs.depth.items()}
+    if obs.click_sd_px is not None:
+        out["click_sd_px"] = float(obs.click_sd_px)
     if obs.name:
         out["name"] = obs.name
     return out

@@ -193,6 +193,35 @@ def test_a_photo_from_a_few_metres_with_its_focal_length(empty_scene, addon, tmp
     assert bpy.ops.anthropose.estimate() == {"FINISHED"} and s.camera.data.type == "ORTHO"
 
 
+def test_click_precision_reaches_the_estimate_as_the_api_gets_it(empty_scene, addon, tmp_path):
+    """Click Precision: an imported observation's click_sd_px fills it, Estimate passes it on (the estimate says
+    the SD it assumed) and gives what the estimator's API gives for the same observation; 0 is the default."""
+    import bpy
+    state, estimator = sub(addon, "blender.state"), sub(addon, "estimator")
+    h = fake_hypothesis(scale=380.0, translation=(330.0, 250.0))
+    obs = {"format": "anthropose.observation/1", "image": {"width": W, "height": H},
+           "landmarks": {x: list(project(h, x)) for x in CLICKED}, "parallel": [], "click_sd_px": 4.0}
+    png, lj = tmp_path / "photo.png", tmp_path / "obs.json"
+    write_png(png)
+    lj.write_text(json.dumps(obs))
+    assert bpy.ops.anthropose.load_photo(filepath=str(png)) == {"FINISHED"}
+    s = bpy.context.scene.anthropose
+    assert bpy.ops.anthropose.import_landmarks(filepath=str(lj)) == {"FINISHED"}
+    assert s.click_sd_px == pytest.approx(4.0)
+    sent = state.observation_from_settings(s)
+    assert sent["click_sd_px"] == pytest.approx(4.0)
+    assert bpy.ops.anthropose.estimate() == {"FINISHED"}
+    est = json.loads(s.estimate_json)
+    assert est["click_sd_px"] == pytest.approx(4.0)
+    api = estimator.estimate(sent)
+    for a, b in zip(est["hypotheses"], api["hypotheses"]):
+        assert np.allclose([a["sites"][x] for x in sk.SITES], [b["sites"][x] for x in sk.SITES], atol=1e-9)
+    s.click_sd_px = 0.0
+    assert "click_sd_px" not in state.observation_from_settings(s)
+    assert bpy.ops.anthropose.estimate() == {"FINISHED"}
+    assert json.loads(s.estimate_json)["click_sd_px"] == pytest.approx(estimator.api.DEFAULT_CLICK_SD_PX, rel=0.2)
+
+
 def test_load_photo_reads_the_focal_length_from_exif(empty_scene, addon, tmp_path):
     """A JPEG whose EXIF records FocalLengthIn35mmFilm: Load Photo fills the Focal Length; a photo without
     one resets it to 0 (unknown), so one photo's lens is never applied to another."""
