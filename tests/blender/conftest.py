@@ -22,8 +22,8 @@ _PREFIX = "anthropose-blender-"
 
 def _remove_stale_resources():
     """Remove the user-resource directories of earlier runs whose process is gone.  Blender writes into its own
-    at exit, after every Python hook, so a run cannot remove its own (44 KB; a killed run's holds the installed
-    extension and its SciPy, ~70 MB)."""
+    at exit, after every Python hook, so on bpy 4.5 and 5.3 a run's own removal at exit (atexit, below) leaves it
+    behind (44 KB; a killed run's holds the installed extension and its SciPy, ~70 MB); bpy 5.0's goes."""
     for d in Path(tempfile.gettempdir()).glob(_PREFIX + "*"):
         try:
             pid = int(d.name[len(_PREFIX):].split("-")[0])
