@@ -161,6 +161,17 @@ def test_a_photo_with_its_focal_length_gets_a_perspective_camera(empty_scene, ad
     assert cam.data.type == "ORTHO" and cam.data.shift_x == 0.0
 
 
+def _photo_with_landmarks(tmp_path, obs):
+    """Load Photo (a blank PNG) and Import Landmarks (``obs`` as JSON), as the artist does: the scene's settings."""
+    import bpy
+    png, lj = tmp_path / "photo.png", tmp_path / "obs.json"
+    write_png(png)
+    lj.write_text(json.dumps(obs))
+    assert bpy.ops.anthropose.load_photo(filepath=str(png)) == {"FINISHED"}
+    assert bpy.ops.anthropose.import_landmarks(filepath=str(lj)) == {"FINISHED"}
+    return bpy.context.scene.anthropose
+
+
 def test_a_photo_from_a_few_metres_with_its_focal_length(empty_scene, addon, tmp_path):
     """The artist's path for a near photo: landmarks of a pinhole camera 1.6 statures away, the focal length
     typed in (or imported with the landmarks), Estimate: the scene camera becomes that perspective camera and
@@ -174,12 +185,7 @@ def test_a_photo_from_a_few_metres_with_its_focal_length(empty_scene, addon, tmp
     uv = cam.project(P)
     obs = {"format": "anthropose.observation/1", "image": {"width": W, "height": H, "focal_px": f},
            "landmarks": {x: uv[sk.SITES.index(x)].tolist() for x in CLICKED}, "parallel": []}
-    png, lj = tmp_path / "photo.png", tmp_path / "obs.json"
-    write_png(png)
-    lj.write_text(json.dumps(obs))
-    assert bpy.ops.anthropose.load_photo(filepath=str(png)) == {"FINISHED"}
-    s = bpy.context.scene.anthropose
-    assert bpy.ops.anthropose.import_landmarks(filepath=str(lj)) == {"FINISHED"}
+    s = _photo_with_landmarks(tmp_path, obs)
     assert s.focal_35mm == pytest.approx(state.focal_35mm(f, (W, H)), rel=1e-5) and s.focal_35mm > 0
     assert state.observation_from_settings(s)["image"]["focal_px"] == pytest.approx(f, rel=1e-5)
     assert bpy.ops.anthropose.estimate() == {"FINISHED"}
@@ -201,12 +207,7 @@ def test_click_precision_reaches_the_estimate_as_the_api_gets_it(empty_scene, ad
     h = fake_hypothesis(scale=380.0, translation=(330.0, 250.0))
     obs = {"format": "anthropose.observation/1", "image": {"width": W, "height": H},
            "landmarks": {x: list(project(h, x)) for x in CLICKED}, "parallel": [], "click_sd_px": 4.0}
-    png, lj = tmp_path / "photo.png", tmp_path / "obs.json"
-    write_png(png)
-    lj.write_text(json.dumps(obs))
-    assert bpy.ops.anthropose.load_photo(filepath=str(png)) == {"FINISHED"}
-    s = bpy.context.scene.anthropose
-    assert bpy.ops.anthropose.import_landmarks(filepath=str(lj)) == {"FINISHED"}
+    s = _photo_with_landmarks(tmp_path, obs)
     assert s.click_sd_px == pytest.approx(4.0)
     sent = state.observation_from_settings(s)
     assert sent["click_sd_px"] == pytest.approx(4.0)
