@@ -351,8 +351,8 @@ def test_click_noise_grows_the_error_smoothly():
 
 
 def _depth_spread(h):
-    P = np.array(list(h["sites"].values()))
-    return float(P[:, 2].std() / P[:, :2].std())
+    from evaluation.metrics import depth_spread     # the harness's definition, as its reports use it
+    return depth_spread(list(h["sites"].values()))
 
 
 def test_clicks_said_rough_are_fitted_less_tightly_and_invent_less_depth():

@@ -32,6 +32,12 @@ def _one(obs, opts):
         return {"error": f"internal error: {type(exc).__name__}: {exc}"}, str(exc)
 
 
+def _observation_objects(data):
+    """The JSON objects of the input (one, or those of a batch): what a command-line option may fill in.  Anything
+    else is left for :func:`_one` to name."""
+    return [obs for obs in (data if isinstance(data, list) else [data]) if isinstance(obs, dict)]
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m anthropose_addon.estimator",
                                 description="Estimate proportions and 3D pose from clicked landmarks (Barron & Kakadiaris 2001).")
@@ -80,18 +86,15 @@ def main(argv=None) -> int:
             return 1
         print(f"{a.input}: {note}", file=sys.stderr)
     if a.focal_px is not None:
-        for obs in data if isinstance(data, list) else [data]:
-            if not isinstance(obs, dict):
-                continue   # _one() names what is wrong with it
+        for obs in _observation_objects(data):
             if not isinstance(obs.get("image"), dict):
                 print("error: --focal-px needs the photo's size: the observation has no \"image\" "
                       "{\"width\": W, \"height\": H} (with --from mediapipe, give --image-size)", file=sys.stderr)
                 return 2
             obs["image"] = dict(obs["image"], focal_px=a.focal_px)   # range-checked by the parser
     if a.click_sd_px is not None:
-        for obs in data if isinstance(data, list) else [data]:
-            if isinstance(obs, dict):
-                obs["click_sd_px"] = a.click_sd_px   # range-checked by the parser
+        for obs in _observation_objects(data):
+            obs["click_sd_px"] = a.click_sd_px   # range-checked by the parser
     opts = {"method": a.method, "max_hypotheses": a.max_hypotheses}
     status = 0
     if isinstance(data, list):

@@ -368,8 +368,8 @@ def estimate(observation, **options) -> dict:
         "cadre_model": cadre,
         "dof_names": {j.id: [d.name for d in j.dofs] for j in sk.JOINTS},
         "warnings": warnings,
-        # the click SD the fit assumed, in the photo's pixels (the observation's, else the default's)
-        "click_sd_px": click_sd_px(obs, k) / k,
+        # the click SD the fit assumed, in the photo's pixels: the observation's as given, else the default's
+        "click_sd_px": float(obs.click_sd_px) if obs.click_sd_px is not None else DEFAULT_CLICK_SD_PX / k,
         "solve_ms": 1000.0 * (time.perf_counter() - t_start),
         "hypotheses": out_h,
     })
