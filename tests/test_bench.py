@@ -335,10 +335,12 @@ def test_the_zoomed_bench_is_the_bench_at_four_times_the_pixels(shared_dir):
 
 def test_a_drag_of_nothing_leaves_a_bench_person_where_they_are(shared_dir):
     """Real motion (the bench's first 40 cases): re-solving the cold best's own clicks warm, as the add-on's drag
-    does, moves a site by more than 1 % of stature in at most 2 of them, and none by 5 %.  Before the drag's anchor
-    (step4_minimise.DRAG_ANCHOR), about half of them moved more (20 of 40).  Measured with it: 1 of 40; with a
-    SkylakeX OpenBLAS kernel 2 of 40 (1.0 and 4.0 %, case 6, whose cold solve stopped at its iteration budget
-    at 21.7 px^2 where the re-solve goes on to 19.2), the median 0.33 %."""
+    does, moves a site by more than 1 % of stature in a few of them, and none by 5 %.  Before the drag's anchor
+    (step4_minimise.DRAG_ANCHOR), about half of them moved more (20 of 40).  Measured with it, the clicks said to be
+    1.5 px: 2 of 40 (1.75 and 1.47 %), the median 0.33 %.  Fitted as clicks of unknown precision
+    (api.DEFAULT_CLICK_SD_PX, a flatter cost) 7 of 40, at most 2.7 % (case 7: its cold solve ends 3.7 px RMS from
+    the clicks, the re-solve goes on to 2.8), the median 0.55 %; with twice the polish's iterations 4 of 40, so
+    the polish's budget stays (speed)."""
     from anthropose_addon.estimator import estimate
     from evaluation.bench import make_case
     from evaluation.trial import Context
@@ -350,23 +352,25 @@ def test_a_drag_of_nothing_leaves_a_bench_person_where_they_are(shared_dir):
         best = estimate(obs)["hypotheses"][0]
         h = estimate(obs, warm_start=best)["hypotheses"][0]
         moved.append(max(np.linalg.norm(np.subtract(h["sites"][s], best["sites"][s])) for s in sk.SITES))
-    assert sum(m > 0.01 for m in moved) <= 2 and max(moved) < 0.05 and np.median(moved) < 0.005, moved
+    assert sum(m > 0.01 for m in moved) <= 8 and max(moved) < 0.05 and np.median(moved) < 0.01, moved
 
 
 def test_a_body_the_solver_missed_is_rescued_from_its_joint_centres(shared_dir, monkeypatch):
     """Bench case 257 (every site clicked, a back view of a long-shanked subject): every Step-3 start fell in a
     basin where the robust loss gave up the ankles (85 and 48 px off) while the toes and knuckles sat on their
     clicks, top-1 22 px RMS.  Solving the joint centres alone and refitting every click from there
-    (solver._rescue) lands on them."""
+    (solver._rescue) lands on them.  The clicks are said to be as careful as they are (the bench's 1.5 px): fitted
+    as clicks of unknown precision (api.DEFAULT_CLICK_SD_PX) the first solve lands on them itself (1.8 px RMS)."""
     from anthropose_addon.estimator import estimate, solver
     from evaluation.bench import make_case
     from evaluation.trial import Context
     cfg = load_config(REPO / "render_configs" / "bench.toml")
     t = make_case(cfg, 257, Context(cfg).bench)
     assert t["group"] == "full/no marks"
-    rescued = estimate(t["observation"])["hypotheses"][0]
+    obs = dict(t["observation"], click_sd_px=1.5)
+    rescued = estimate(obs)["hypotheses"][0]
     assert rescued["rms_px"] < solver.RESCUE_RMS_PX
     assert max(np.hypot(*rescued["residuals_px"][s]) for s in ("la", "ra")) < 5.0
     monkeypatch.setattr(solver, "RESCUE_RMS_PX", 0.0)
-    missed = estimate(t["observation"])["hypotheses"][0]
+    missed = estimate(obs)["hypotheses"][0]
     assert missed["rms_px"] > 10.0

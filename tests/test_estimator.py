@@ -34,6 +34,12 @@ def _rot(axis, angle):
     return kin.rotation_matrix(np.array([axis], float), np.array([angle]))[0]
 
 
+#: The click SD (photo px) a test gives exact synthetic clicks it fits tightly: a careful artist's, the precision
+#: the priors' weights were fitted at (api.FITTED_CLICK_SD_PX).  Without it they are fitted as clicks of unknown
+#: precision (api.DEFAULT_CLICK_SD_PX), which leaves a pixel or two of residual (2.1 px RMS on seeds 200-207).
+CAREFUL_PX = 1.5
+
+
 def synthetic(seed, frac=0.4, noise=0.0, scale=500.0, parallel_deg=10.0, sites=None):
     """Exact (or noisy) projection of a random cadre subject in a random pose and view."""
     rng = np.random.default_rng(seed)
@@ -285,8 +291,9 @@ def test_limbs_far_from_their_neutral_start_are_reached():
         P = kin.forward(L, th, R)
         uv = np.column_stack([500 + 500 * P[:, 0], 500 - 500 * P[:, 1]])
         for sites in (LSP_JOINT_SITES, tuple(obs["landmarks"])):
+            # exact clicks, said to be careful (api.DEFAULT_CLICK_SD_PX is for clicks of unknown precision)
             h = estimate({"landmarks": {s: uv[sk.site_index(s)].tolist() for s in sites},
-                          "image": obs["image"]})["hypotheses"][0]
+                          "image": obs["image"], "click_sd_px": CAREFUL_PX})["hypotheses"][0]
             rms.append(h["rms_px"])
             knee.append(max(math.hypot(*h["residuals_px"][s]) for s in ("lk", "rk")))
     assert max(rms) < 10.0, rms
@@ -335,7 +342,7 @@ def test_click_noise_grows_the_error_smoothly():
         vals = []
         for seed in range(8):   # 8: one of them (seed 200, a cadre body at the ellipsoid's edge) misses by 30 px
             obs, L, th, P, R, q = synthetic(200 + seed, noise=sigma)
-            est = estimate(obs, max_hypotheses=3)
+            est = estimate(dict(obs, click_sd_px=CAREFUL_PX), max_hypotheses=3)   # said careful, whatever the noise
             h = est["hypotheses"][0]
             assert all(np.isfinite(v).all() for v in h["sites"].values())
             cam = ScaledOrthographic.from_dict(h["camera"])
@@ -356,19 +363,22 @@ def _depth_spread(h):
 
 
 def test_clicks_said_rough_are_fitted_less_tightly_and_invent_less_depth():
-    """``click_sd_px`` weighs the clicks against the priors (``api.click_weight``).  Given as the default, it
-    changes nothing; clicks said to be as rough as they are (6 px) leave more of their noise in the residuals
-    instead of absorbing it by tilting limbs out of the image plane, and the estimate says which SD it assumed."""
+    """``click_sd_px`` weighs the clicks against the priors (``api.click_weight``).  Left out, the clicks weigh as
+    the default SD's and the proportion prior as much less (its balance with the clicks as fitted): exactly the
+    estimate of the default SD given with the proportion prior scaled so.  Clicks said to be as rough as they are
+    (6 px) leave more of their noise in the residuals than clicks said careful, instead of absorbing it by tilting
+    limbs out of the image plane, and the estimate says which SD it assumed."""
     from anthropose_addon.estimator import api
     obs = synthetic(210, noise=6.0, scale=380.0)[0]      # a 380 px person: its pixels are the reference's
     a = estimate(obs, max_hypotheses=2)
     assert a["click_sd_px"] == pytest.approx(api.DEFAULT_CLICK_SD_PX)
-    same = estimate(dict(obs, click_sd_px=api.DEFAULT_CLICK_SD_PX), max_hypotheses=2)
+    same = estimate(dict(obs, click_sd_px=api.DEFAULT_CLICK_SD_PX), max_hypotheses=2,
+                    proportion_prior=api.FITTED_CLICK_SD_PX / api.DEFAULT_CLICK_SD_PX)
     for ha, hb in zip(a["hypotheses"], same["hypotheses"]):
         assert np.allclose([ha["sites"][s] for s in sk.SITES], [hb["sites"][s] for s in sk.SITES], atol=1e-9)
     for seed in (210, 211, 213):
         obs = synthetic(seed, noise=6.0, scale=380.0)[0]
-        tight = estimate(obs, max_hypotheses=2)["hypotheses"][0]
+        tight = estimate(dict(obs, click_sd_px=CAREFUL_PX), max_hypotheses=2)["hypotheses"][0]
         rough = estimate(dict(obs, click_sd_px=6.0), max_hypotheses=2)
         assert rough["click_sd_px"] == 6.0
         h = rough["hypotheses"][0]
@@ -596,7 +606,7 @@ def test_methods_side_by_side(method):
 def test_lsp_style_partial_observation():
     sites = ["la", "ra", "lk", "rk", "lh", "rh", "lw", "rw", "le", "re", "ls", "rs", "sp", "vx"]
     obs, L, th, P, R, q = synthetic(10, sites=sites)
-    est = estimate(obs, max_hypotheses=3)
+    est = estimate(dict(obs, click_sd_px=CAREFUL_PX), max_hypotheses=3)     # exact clicks, said careful
     h = est["hypotheses"][0]
     assert h["rms_px"] < 2.0
     assert set(h["sites"]) == set(sk.SITES)      # unclicked sites are inferred from the model

@@ -118,8 +118,9 @@ class AnthroposeSettings(bpy.types.PropertyGroup):
     click_sd_px: FloatProperty(name="Click Precision", default=0.0, min=0.0, max=10000.0, soft_max=50.0, precision=1,
                                subtype="PIXEL",
                                description="How far your clicks may be off the joints, in the photo's pixels (a "
-                                           "standard deviation). 0: careful clicks on a sharp photo (1.5 px for a "
-                                           "person 400 px tall). Raise it for rough clicks, imported annotations "
+                                           "standard deviation). 0: not said (fitted as clicks of unknown "
+                                           "precision, 3 px for a person 400 px tall). Give 1 px for clicks "
+                                           "you placed exactly on the joints; raise it for rough clicks, imported annotations "
                                            "or detector keypoints, a small or blurry photo, joints hidden by "
                                            "clothes: the estimate then trusts the body's proportions and natural "
                                            "poses more, instead of tilting limbs to fit the clicks' errors")

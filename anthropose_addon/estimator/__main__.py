@@ -57,7 +57,7 @@ def main(argv=None) -> int:
                         "observation is then seen through that pinhole camera (image.focal_px)")
     p.add_argument("--click-sd-px", type=float, default=None, metavar="S",
                    help="how far a click may be off its joint, a standard deviation in the photo's pixels: every "
-                        "observation's click_sd_px (default: theirs, else 1.5 px for a person 400 px tall)")
+                        "observation's click_sd_px (default: theirs, else 3 px for a person 400 px tall)")
     a = p.parse_args(argv)
     if not 1 <= a.max_hypotheses <= 1000:
         print("error: --max-hypotheses must be from 1 to 1000", file=sys.stderr)

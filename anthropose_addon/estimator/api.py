@@ -42,9 +42,13 @@ REFERENCE_HEIGHT_PX = 400.0
 #: maximum-a-posteriori weighting): rougher clicks let the pose prior and least depth decide more, instead of depth
 #: being invented to fit their noise (docs/solver.md, "how precise the clicks are").
 FITTED_CLICK_SD_PX = 1.5
-#: The click SD (pixels at the reference resolution) of an observation without ``click_sd_px``: the fitted one.
-#: Twice it (with the proportion prior at half its pull) was measured and not kept: docs/solver.md.
-DEFAULT_CLICK_SD_PX = 1.5
+#: The click SD (pixels at the reference resolution) of an observation without ``click_sd_px``: clicks of unknown
+#: precision, fitted as twice the fitted SD, with the proportion prior's pull scaled as the clicks' (the lengths
+#: follow the clicks as they were fitted to; the pose prior and least depth decide more of the depth).  Measured
+#: (docs/solver.md, "how precise the clicks are"): on the real-motion bench at 1.5 px it finds the person more
+#: often (worse than flat 4 / 7 / 12 / 6 -> 1 / 2 / 3 / 1 % of cases, top-1 0.03-0.28 points better); synthetic
+#: clicks of uniform poses lose, which their ``click_sd_px`` gives back (make eval).
+DEFAULT_CLICK_SD_PX = 3.0
 #: Clicks said to be more precise than this (pixels at the reference resolution) weigh as this.
 MIN_CLICK_SD_PX = 0.5
 
@@ -344,6 +348,10 @@ def estimate(observation, **options) -> dict:
         if pol.priors:
             prob.robust_px = s4.ROBUST_FRACTION * s0     # s0: the person's height in pixels, roughly
             prob.site_weight = click_weight(obs, k) * definition_weights(prob.sites, s4.ROBUST_FRACTION)
+            if obs.click_sd_px is None:
+                # precision unknown: the proportions keep their fitted balance against the clicks (a declared SD
+                # is the clicks' alone: rough clicks then leave the lengths to the prior, as they should)
+                prob.proportion_weight *= click_weight(obs, k)
         hyps = _solve(prob, obs, o, s0, k)
         if not hyps or not all(np.all(np.isfinite(h.sites)) for h in hyps):
             raise AnthroposeError("the solver did not converge to a finite pose; check the landmarks for swapped sides")

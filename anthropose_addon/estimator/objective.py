@@ -125,7 +125,7 @@ class Evaluation:
             k = plan.pair_dof
             w = cross(axes[:, k], self.P[:, plan.pair_site] - pivots[:, k])       # (B, pairs, 3)
             G.reshape(self.B, -1)[:, plan.pair_flat] = w.reshape(self.B, -1)
-        if plan.ql.size:
+        if plan.ql.size and S.size:     # no site: a torso fit of clicks that are all on the limbs
             G[..., plan.ql] = KIN.log_length_columns(KIN.segment_vectors(self.L, self.R), plan.length_table, S.size)
         return G
 
@@ -281,6 +281,10 @@ class DepthTargetBlock(_PairDepthBlock):
 FORCED_MARGIN = 0.01
 
 
+#: A depth-order hinge this close to its wall (statures; 0.04 px at a 400 px person) is on it.
+ON_HINGE = 1e-4
+
+
 class DepthOrderBlock(_PairDepthBlock):
     """Hinges that keep a pair's depth order: zero while ``sign (z_j - z_i) >= 0``.
 
@@ -296,8 +300,10 @@ class DepthOrderBlock(_PairDepthBlock):
         sg = self.sign[ev.lanes] if self.per_lane else self.sign[None]
         w = self.weight
         val = sg * self.depth(ev) - self.margin
-        active = val <= 0
-        return np.where(active, w * ev.s[:, None] * val, 0.0), active * w * sg
+        # on the hinge counts as active for the Jacobian, as _on_or_past does for the limits: least depth leaves
+        # pairs on it, and a zero row let the Gauss-Newton step walk through (a warm drag's four live steps were
+        # all rejected, the wrist stayed where it was)
+        return np.where(val <= 0, w * ev.s[:, None] * val, 0.0), (val <= ON_HINGE) * w * sg
 
 
 class LeastDepthBlock(_PairDepthBlock):
