@@ -223,8 +223,8 @@ SCHEMA: dict = {
     },
     "observation": {
         "noise_px": ((int, float, list), 1.0, _noise),
-        # bench mode: the observation says how rough its clicks are (click_sd_px = the noise's SD), as an artist
-        # who knows it would (the estimator's default assumes careful clicks)
+        # the observation says how rough its clicks are (click_sd_px = the noise's SD), as an artist who knows it
+        # would (without it the estimator fits clicks of unknown precision)
         "give_click_sd": (bool, False, None),
         "sites": (list, [], _sites),
         "occlusion": (NUM, 0.0, _num(0.0, 0.9)),

@@ -450,3 +450,18 @@ def test_a_report_of_edited_code_says_so(tmp_path, monkeypatch):
     dirty = report.package_version()
     assert dirty["git_dirty"] is True
     assert f"(git {dirty['git']} with uncommitted changes)" in report.version_text(dirty)
+
+
+def test_a_synthetic_trial_says_its_click_noise_when_told_to():
+    """``[observation] give_click_sd``: the observation carries the noise's SD as ``click_sd_px`` (make eval's clicks
+    are 1 px off and say so); without it, or without noise, it says nothing and the estimator fits clicks of
+    unknown precision."""
+    from evaluation import trial
+    from evaluation.config import REPO
+    base = {"trials": 1, "poses": {"kind": "rest"}}
+    said = validate({**base, "observation": {"noise_px": 1.0, "give_click_sd": True}})
+    assert trial.make_trial(said, 0, trial.Context(said))["observation"]["click_sd_px"] == 1.0
+    for obs in ({"noise_px": 1.0}, {"noise_px": 0.0, "give_click_sd": True}):
+        cfg = validate({**base, "observation": obs})
+        assert "click_sd_px" not in trial.make_trial(cfg, 0, trial.Context(cfg))["observation"]
+    assert load_config(REPO / "render_configs" / "default.toml", check_data=False)["observation"]["give_click_sd"]
