@@ -122,8 +122,9 @@ class AnthroposeSettings(bpy.types.PropertyGroup):
                                            "precision, 3 px for a person 400 px tall). Give 1 px for clicks "
                                            "you placed exactly on the joints; raise it for rough clicks, "
                                            "imported annotations or detector keypoints, a small or blurry "
-                                           "photo, joints hidden by clothes: the estimate then trusts the body's proportions and natural "
-                                           "poses more, instead of tilting limbs to fit the clicks' errors")
+                                           "photo, joints hidden by clothes: the estimate then trusts the "
+                                           "body's proportions and natural poses more, instead of tilting "
+                                           "limbs to fit the clicks' errors")
     estimate_json: StringProperty(name="Estimate", description="The last estimate (anthropose.estimate/1)")
     hypotheses: CollectionProperty(type=AnthroposeHypothesis)
     hypothesis_index: IntProperty(name="Hypothesis", default=0, min=0, update=_on_hypothesis)
