@@ -36,7 +36,8 @@ def _rot(axis, angle):
 
 #: The click SD (photo px) a test gives exact synthetic clicks it fits tightly: a careful artist's, the precision
 #: the priors' weights were fitted at (api.FITTED_CLICK_SD_PX).  Without it they are fitted as clicks of unknown
-#: precision (api.DEFAULT_CLICK_SD_PX), which leaves a pixel or two of residual (2.1 px RMS on seeds 200-207).
+#: precision (api.DEFAULT_CLICK_SD_PX), which leaves more residual (seeds 200-207, joint centres: 1.6 px RMS;
+#: 0.7 px said careful).
 CAREFUL_PX = 1.5
 
 
@@ -351,7 +352,7 @@ def test_click_noise_grows_the_error_smoothly():
         rms[sigma] = np.median(vals)
     # over the joint centres (the clicks of vaguely defined sites, skeleton.SITE_DEFINITION_SD, pull less and
     # keep a model-definition gap that noise does not grow): the fit absorbs part of the noise, never blows up;
-    # with exact clicks the priors (proportions, least depth: docs/solver.md) trade about a pixel (1.4 px here)
+    # with exact clicks said careful the priors (proportions, least depth: docs/solver.md) trade under a pixel (0.7 px)
     assert rms[0.0] < 1.5
     assert rms[1.0] < 2.0 and rms[2.0] < 3.5
     assert rms[2.0] > rms[0.0]
