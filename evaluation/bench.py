@@ -263,8 +263,7 @@ def make_case(cfg: dict, i: int, lib: BenchLibrary) -> dict:
            "parallel": par, "population": cfg["population"]}
     if D > 0 and cc["give_focal"]:
         obs["image"]["focal_px"] = focal
-    if oc["give_click_sd"] and noise_px > 0:
-        obs["click_sd_px"] = noise_px
+    obs.update(S.said_click_sd(oc, noise_px))
     return {"index": i, "case": c, "group": group_name(cset, marks), "click_set": cset, "marks": marks,
             "noise_px": noise_px, "source": clip.family, "clip": clip.name, "frame": int(clip.frames[k]),
             "stature_mm": 1000.0 * clip.stature_m, "truth_sites": truth, "own_skeleton": clip.own_skeleton,

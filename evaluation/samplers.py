@@ -272,6 +272,12 @@ def simulate_clicks(uv_true: dict, rng, noise_px: float, occlusion: float, never
     return clicks, hidden
 
 
+def said_click_sd(observation_cfg: dict, noise_px: float) -> dict:
+    """The observation's ``click_sd_px`` when the config's ``[observation] give_click_sd`` says to give it (the
+    noise's SD, as an artist who knows it would); nothing for exact clicks or when not asked.  Merge it in."""
+    return {"click_sd_px": noise_px} if observation_cfg["give_click_sd"] and noise_px > 0 else {}
+
+
 def body_spheres(lengths, sites_cam, samples: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The stand-in body of the renders (``anthropose_addon.blender.rig.add_body_mesh``: per segment a tapered
     cylinder with a sphere at each end, radii a fraction of the segment length) as a union of spheres along each

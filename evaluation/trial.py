@@ -154,9 +154,7 @@ def make_trial(cfg: dict, i: int, ctx: Context) -> dict:
     clicks, hidden = S.simulate_clicks(uv_true, rng, noise, oc["occlusion"], tuple(oc["never_occlude"]), body_hidden)
     par = S.parallel_segments(P, clicks, cfg["parallel"]["threshold_deg"], cfg["parallel"]["segments"])
     obs = {"format": "anthropose.observation/1", "image": {"width": cc["image"][0], "height": cc["image"][1]},
-           "landmarks": clicks, "parallel": par, "population": cfg["population"]}
-    if oc["give_click_sd"] and noise > 0:
-        obs["click_sd_px"] = noise
+           "landmarks": clicks, "parallel": par, "population": cfg["population"], **S.said_click_sd(oc, noise)}
     return {"index": i, "noise_px": noise, "subject": subj, "lengths_mm": L_mm, "lengths": L,
             "stature_mm": stature_mm, "angles": pose["angles"], "root": root, "sites": P,
             "camera": {"scale": s, "translation": [tx, ty], "rotation": root.tolist(),

@@ -347,11 +347,12 @@ def estimate(observation, **options) -> dict:
             s0 = s_min
         if pol.priors:
             prob.robust_px = s4.ROBUST_FRACTION * s0     # s0: the person's height in pixels, roughly
-            prob.site_weight = click_weight(obs, k) * definition_weights(prob.sites, s4.ROBUST_FRACTION)
+            w = click_weight(obs, k)
+            prob.site_weight = w * definition_weights(prob.sites, s4.ROBUST_FRACTION)
             if obs.click_sd_px is None:
                 # precision unknown: the proportions keep their fitted balance against the clicks (a declared SD
                 # is the clicks' alone: rough clicks then leave the lengths to the prior, as they should)
-                prob.proportion_weight *= click_weight(obs, k)
+                prob.proportion_weight *= w
         hyps = _solve(prob, obs, o, s0, k)
         if not hyps or not all(np.all(np.isfinite(h.sites)) for h in hyps):
             raise AnthroposeError("the solver did not converge to a finite pose; check the landmarks for swapped sides")

@@ -119,13 +119,15 @@ class Evaluation:
         """
         S = plan.S
         G = np.zeros((self.B, S.size, 3, plan.q.size))
+        if not S.size:      # no site: a torso fit of clicks that are all on the limbs
+            return G
         if plan.qr.size:
             G[..., plan.qr] = _cross_columns(root_axes[:, None, plan.q_root], self.P[:, S, None, :])
         if plan.pair_flat.size:
             k = plan.pair_dof
             w = cross(axes[:, k], self.P[:, plan.pair_site] - pivots[:, k])       # (B, pairs, 3)
             G.reshape(self.B, -1)[:, plan.pair_flat] = w.reshape(self.B, -1)
-        if plan.ql.size and S.size:     # no site: a torso fit of clicks that are all on the limbs
+        if plan.ql.size:
             G[..., plan.ql] = KIN.log_length_columns(KIN.segment_vectors(self.L, self.R), plan.length_table, S.size)
         return G
 
