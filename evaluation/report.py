@@ -573,8 +573,10 @@ def render_tables(res, rows, ctx, plots, out: Path | None = None, single_file=Fa
     oc = cfg["observation"]
     occl = (f"self-occlusion by the body{' plus' if oc['occlusion'] else ''}" if oc.get("self_occlusion") else "")
     occl += (f" {100 * oc['occlusion']:g} % at random" if oc["occlusion"] else ("" if occl else "none"))
+    # whether the estimator was told the noise changes its figures (docs/solver.md, "how precise the clicks are")
+    said = " (its SD given in the observation)" if oc.get("give_click_sd") else ""
     head = (f"Config `{cfg['name']}`: {len(rows)} trials, subjects `{cfg['subjects']['kind']}`, poses "
-            f"`{cfg['poses']['kind']}`, noise {oc['noise_px']} px, occlusion: {occl.strip()}, parallel threshold "
+            f"`{cfg['poses']['kind']}`, noise {oc['noise_px']} px{said}, occlusion: {occl.strip()}, parallel threshold "
             f"{cfg['parallel']['threshold_deg']} deg, methods {', '.join(s0)}; {res['elapsed_s']:.0f} s; "
             f"version {version_text(res['package_version'])}.")
     if cfg["mode"] == "bench":
@@ -587,8 +589,7 @@ def render_tables(res, rows, ctx, plots, out: Path | None = None, single_file=Fa
         clips = "bench clips (held out from every prior)" if side == "bench" else "prior clips (the tuning side)"
         head = (f"Config `{cfg['name']}` (real-data bench): {len(rows)} trials, truth = the joint centres of the "
                 f"{clips} of {', '.join(cfg['bench']['sources'])} (evaluation/data/mocap_split.toml), {camera}, noise "
-                f"{cfg['observation']['noise_px']} px at {cfg['bench']['person_px']:.0f} px per stature"
-                f"{' (its SD given in the observation)' if cfg['observation'].get('give_click_sd') else ''}, elevation "
+                f"{oc['noise_px']} px at {cfg['bench']['person_px']:.0f} px per stature{said}, elevation "
                 f"{cc['elevation_deg']} deg, marks within {cfg['parallel']['threshold_deg']} deg, methods "
                 f"{', '.join(s0)}; {res['elapsed_s']:.0f} s; version {version_text(res['package_version'])}.")
     pc = res["projection_check"]

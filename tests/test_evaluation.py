@@ -373,6 +373,7 @@ def test_sweep_config_cycles_factors_and_reports_one_table_per_factor(tmp_path):
         assert sum(t["trials"] for t in b[factor]) == 16
     page = (tmp_path / "report.md").read_text()
     assert "By click set" in page and "By population" in page
+    assert "its SD given" not in page          # the sweep does not tell the estimator its noise
 
 
 def test_median_intervals_are_reproducible_and_the_exact_form_matches_the_resampled_one():
@@ -465,3 +466,15 @@ def test_a_synthetic_trial_says_its_click_noise_when_told_to():
         cfg = validate({**base, "observation": obs})
         assert "click_sd_px" not in trial.make_trial(cfg, 0, trial.Context(cfg))["observation"]
     assert load_config(REPO / "render_configs" / "default.toml", check_data=False)["observation"]["give_click_sd"]
+
+
+def test_make_evals_report_says_the_estimator_was_told_the_noise(tmp_path):
+    """The figures depend on it (docs/solver.md, "how precise the clicks are"): the report's head says so."""
+    from evaluation.config import REPO
+    from evaluation.runner import run
+    cfg = load_config(REPO / "render_configs" / "default.toml")
+    cfg.update(trials=2, resume=False)
+    cfg["render"].update(images=0, panels=False)
+    cfg["estimator"].update(methods=["paper"], max_hypotheses=2)
+    run(cfg, out=tmp_path, workers=1, quiet=True)
+    assert "noise 1.0 px (its SD given in the observation)," in (tmp_path / "report.md").read_text()
