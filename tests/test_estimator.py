@@ -240,6 +240,50 @@ def test_a_hand_or_toe_the_clicks_cannot_see_takes_the_side_the_priors_prefer():
     assert all(left), left
 
 
+def _end_flips(est):
+    """Per hypothesis after the first: the ALTERNATIVE_BODIES whose depth sign is the first's reflected, when
+    every other clicked segment out of the image plane in both keeps the first's sign (else None)."""
+    hyps = est["hypotheses"]
+
+    def signs(h):
+        out = {}
+        for seg in sk.SEGMENTS:
+            a, b = sk.segment_sites(seg.id)
+            if a != b and a in h["sites"] and b in h["sites"]:
+                d = np.subtract(h["sites"][b], h["sites"][a])
+                out[seg.id] = 0 if abs(d[2]) < math.sin(math.radians(5.0)) * np.linalg.norm(d) else np.sign(d[2])
+        return out
+    first = signs(hyps[0])
+    res = []
+    for h in hyps[1:]:
+        sg = signs(h)
+        differ = [g for g in first if first[g] * sg[g] < 0]
+        res.append(differ if differ and set(differ) <= set(s4.ALTERNATIVE_BODIES) else None)
+    return res
+
+
+def test_the_k_offer_the_other_depth_sign_of_the_hands_feet_and_head(monkeypatch):
+    """Per-limb alternatives (step4_minimise.end_alternatives): among the K, the first hypothesis with one hand,
+    foot or head reflected in depth, still on the clicks; without them the K rarely hold such a pose."""
+    from anthropose_addon.estimator import solver
+    found, fits = [], []
+    for seed in range(4):
+        obs, *_ = synthetic(seed, noise=1.0)
+        obs["click_sd_px"] = CAREFUL_PX
+        est = estimate(obs)
+        flips = _end_flips(est)
+        found += [f for f in flips if f and len(f) == 1]
+        fits += [h["rms_px"] - est["hypotheses"][0]["rms_px"]
+                 for h, f in zip(est["hypotheses"][1:], flips) if f and len(f) == 1 and f[0] in s4.TERMINAL_BODIES]
+        monkeypatch.setattr(solver, "END_ALTERNATIVES", False)
+        found_without = sum(1 for f in _end_flips(estimate(obs)) if f and len(f) == 1)
+        monkeypatch.setattr(solver, "END_ALTERNATIVES", True)
+        assert found_without <= len([f for f in flips if f and len(f) == 1])
+    assert len(found) >= 4, found                     # measured: 6 over the four seeds
+    # a hand or a foot reflected keeps every click where it was (the head's refit moves the eyes)
+    assert fits and max(fits) < 0.1, fits
+
+
 def test_a_rescue_starts_from_the_joint_centres_and_fits_every_click(monkeypatch):
     """solver._rescue (forced here on every solve): Step 3 without the robust loss, and Steps 3-4 on the
     LSP/MPII clicks alone, then every click refitted; its answers are described on every click and land on

@@ -30,6 +30,10 @@ RESCUE_RMS_PX = 4.0
 #: which the real-data bench never saw the solver fail on (top-1 over 5 px RMS in 0 of 200 cases, against 13 of
 #: 200 with every site clicked).
 RESCUE_SITES = frozenset(LSP_JOINT_SITES)
+#: Offer the first hypothesis with each of its hands, feet and head reflected in depth among the K
+#: (:func:`.step4_minimise.end_alternatives`).  Those of the first three: no more true sign patterns among the
+#: K on the bench, and further from the truth at best of K.
+END_ALTERNATIVES = True
 
 
 def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True, free_lengths=True,
@@ -54,7 +58,10 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
                             free_lengths=free_lengths)
     if optimise and rescue and RESCUE_RMS_PX and min(h.rms_px for h in hyps) > RESCUE_RMS_PX:
         hyps += _rescue(prob, s0, max_hypotheses, max_candidates, free_lengths, max_iter)
-    return s4.distinct(hyps, max_hypotheses, sites=prob.obs)
+    hyps = s4.distinct(hyps, max_hypotheses, sites=prob.obs)
+    if optimise and END_ALTERNATIVES and hyps:
+        hyps = s4.with_alternatives(hyps, s4.end_alternatives(prob, hyps[0]), max_hypotheses)
+    return hyps
 
 
 def _steps_3_4(prob: Problem, s0, max_candidates, optimise, free_lengths, max_iter, step3_prob=None):

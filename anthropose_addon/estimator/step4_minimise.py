@@ -3,7 +3,8 @@
 Every Step-3 candidate is refined by :func:`refine` (the :class:`.objective.Objective` minimised by
 :func:`.lm.levenberg_marquardt`, all candidates as one batch), fitted once more to the clicks
 (:func:`_fit_and_polish`), turned into :class:`Hypothesis` objects (:func:`describe`), joined by a second
-Step 3 at the refined scale (:func:`rebranch`) and ranked (:attr:`Hypothesis.rank_key`, :func:`distinct`).
+Step 3 at the refined scale (:func:`rebranch`) and ranked (:attr:`Hypothesis.rank_key`, :func:`distinct`); the
+first is offered with its hands, feet and head reflected in depth (:func:`end_alternatives`).
 :func:`warm_solve` re-solves from a previous hypothesis (a dragged landmark, a flipped segment).
 
 The paper used BFGS; the problem is a sum of squares, for which Gauss-Newton/LM converges far faster.
@@ -28,7 +29,7 @@ from .problem import Problem, pose
 from .step3_initial_poses import CHAIN_DOFS, Edge, limb_options, make_edges, start_vector
 
 __all__ = ["Hypothesis", "refine", "terminal_signs", "describe", "distinct", "mbr_first", "rebranch", "warm_solve",
-           "warm_vector", "flip_edges", "pose_naturalness"]
+           "warm_vector", "flip_edges", "pose_naturalness", "end_alternatives", "with_alternatives"]
 
 #: The rank key's weights (:attr:`Hypothesis.rank_key`), fitted by grid search on captured hypotheses
 #: (render_configs/bench.toml, 100 cases x 4 groups; the MBR temperature with them), checked by 2-fold
@@ -226,11 +227,16 @@ def distinct(hyps, max_hypotheses, sites=None):
         hyps = [hyps[first]] + hyps[:first] + hyps[first + 1:]
     kept = []
     for h in hyps:
-        if not any(np.max(np.abs(h.sites - k.sites)) < 0.01 * sk.model_stature(k.lengths) for k in kept):
+        if not _near_copy(h, kept):
             kept.append(h)
         if len(kept) >= max_hypotheses:
             break
     return kept
+
+
+def _near_copy(h: Hypothesis, kept) -> bool:
+    """Whether ``h`` has the pose of one of ``kept`` (every site within 1 % of stature)."""
+    return any(np.max(np.abs(h.sites - k.sites)) < 0.01 * sk.model_stature(k.lengths) for k in kept)
 
 
 #: The first hypothesis is the minimum-Bayes-risk choice among this many best by rank key (1: the best key).
@@ -274,18 +280,49 @@ TERMINAL_MARGIN = 8.0
 TERMINAL_ITER = 8
 
 
-def _terminal_edges(prob: Problem):
-    """``(Edge, dof mask)`` of each :data:`TERMINAL_BODIES` body whose two ends are clicked, neither forced
-    nor marked parallel by the artist; the mask frees the DOFs of the joint that moves it."""
+def _terminal_edges(prob: Problem, bodies=TERMINAL_BODIES):
+    """``(Edge, dof mask)`` of each of ``bodies`` whose two ends are clicked, neither forced nor marked
+    parallel by the artist; the mask frees the DOFs of the joint that moves it."""
     clicked = set(prob.sites)
     out = []
-    for body in TERMINAL_BODIES:
+    for body in bodies:
         a, b = sk.segment_sites(body)
         if a not in clicked or b not in clicked or body in prob.forced or body in prob.parallel:
             continue
         dofs = np.array([d.joint == sk.segment(body).joint for d in sk.DOFS])
         out.append((Edge(sk.site_index(a), sk.site_index(b), sk.site_chain(b), body, 0.0, branch=False), dofs))
     return out
+
+
+def _reflected(prob: Problem, X, R_ref, te):
+    """Every (lane, body of ``te``) more than :data:`TERMINAL_MIN_DEG` out of the image plane, refitted to the
+    body's reflected depth, every other body of ``te`` held at its present depth (the joints of ``te`` alone free).
+
+    Returns
+    -------
+    XV : ndarray, shape (V, size)
+        The refitted variants, lane by lane.
+    lanes, flips : ndarray of int, shape (V,)
+        The lane of ``X`` and the index into ``te`` of the body each variant reflects.
+    dz : ndarray, shape (B, len(te))
+        Each body's depth difference (distal - proximal) in each lane before.
+    """
+    P = pose(prob, X, R_ref)[1]
+    dz = np.stack([P[:, e.j, 2] - P[:, e.i, 2] for e, _ in te], axis=1)                        # (B, T)
+    seg = np.stack([np.linalg.norm(P[:, e.j] - P[:, e.i], axis=1) for e, _ in te], axis=1)
+    # one variant lane per (body, lane) out of the image plane, body by body
+    flips, lanes = np.nonzero((np.abs(dz) > math.sin(math.radians(TERMINAL_MIN_DEG)) * seg).T)
+    if not len(lanes):
+        return X[:0], lanes, flips, dz
+    # every variant keeps each body's present depth, but the one it flips
+    targets = dz[lanes]
+    targets[np.arange(len(lanes)), flips] *= -1.0
+    free = np.zeros(LAYOUT.size, dtype=bool)
+    free[LAYOUT.theta] = np.any([m for _, m in te], axis=0)
+    prior = None if prob.pose_prior_fit <= 0 else (load_pose_prior(), prob.pose_prior_fit)
+    XV = Objective(prob, R_ref[lanes], [e for e, _ in te], targets, pose_prior=prior).minimise(
+        X[lanes], free, max_iter=TERMINAL_ITER).x
+    return XV, lanes, flips, dz
 
 
 def terminal_signs(prob: Problem, X, R_ref):
@@ -301,21 +338,9 @@ def terminal_signs(prob: Problem, X, R_ref):
     te = _terminal_edges(prob)
     if not te or not len(X):
         return X
-    P = pose(prob, X, R_ref)[1]
-    dz = np.stack([P[:, e.j, 2] - P[:, e.i, 2] for e, _ in te], axis=1)                        # (B, T)
-    seg = np.stack([np.linalg.norm(P[:, e.j] - P[:, e.i], axis=1) for e, _ in te], axis=1)
-    # one variant lane per (body, lane) out of the image plane, body by body
-    flips, lanes = np.nonzero((np.abs(dz) > math.sin(math.radians(TERMINAL_MIN_DEG)) * seg).T)
+    XV, lanes, flips, _ = _reflected(prob, X, R_ref, te)
     if not len(lanes):
         return X
-    # every variant keeps each terminal body's present depth, but the one it flips
-    targets = dz[lanes]
-    targets[np.arange(len(lanes)), flips] *= -1.0
-    free = np.zeros(LAYOUT.size, dtype=bool)
-    free[LAYOUT.theta] = np.any([m for _, m in te], axis=0)
-    prior = None if prob.pose_prior_fit <= 0 else (load_pose_prior(), prob.pose_prior_fit)
-    XV = Objective(prob, R_ref[lanes], [e for e, _ in te], targets, pose_prior=prior).minimise(
-        X[lanes], free, max_iter=TERMINAL_ITER).x
     keyV = _rank_keys(prob, XV, R_ref[lanes])
     key0 = _rank_keys(prob, X, R_ref)
     X = X.copy()
@@ -332,6 +357,53 @@ def terminal_signs(prob: Problem, X, R_ref):
         if len(better) > 1 and _rank_keys(prob, both[None], R_ref[[b]])[0] < keyV[best]:
             X[b] = both
     return X
+
+
+#: Bodies whose other depth sign :func:`end_alternatives` offers with the first hypothesis: the terminal bodies
+#: and the head (its top past the head pivot; the eyes, when clicked, weigh on its refit).
+ALTERNATIVE_BODIES = TERMINAL_BODIES + ("HD",)
+
+
+def end_alternatives(prob: Problem, h: Hypothesis):
+    """Per-limb alternatives of ``h``: ``h`` with one of its :data:`ALTERNATIVE_BODIES` reflected in depth.
+
+    Which way a hand, a foot or the head points in depth is the least observed choice of a pose (every click
+    stays where it is), and the fit and :func:`terminal_signs` keep one sign each.  The K returned should differ
+    where the photo is ambiguous, so the other sign of each is offered: each body more than
+    :data:`TERMINAL_MIN_DEG` out of the image plane refitted to its reflected depth, its joint alone free.  They
+    compete for the K with the other hypotheses by :attr:`Hypothesis.rank_key` (:func:`with_alternatives`).
+    Pairs of reflections were tried as well (the three best singles two at a time): no more true sign patterns
+    among the K, a little further from the truth at best of K (docs/solver.md, "alternatives").
+
+    Returns
+    -------
+    list of Hypothesis
+        One per reflection that took (the limits and the clicks may hold a body on its side).
+    """
+    te = _terminal_edges(prob, ALTERNATIVE_BODIES)
+    if not te:
+        return []
+    R = h.R_ref[None]
+    X, lanes, flips, dz = _reflected(prob, h.x[None], R, te)
+    if not len(lanes):
+        return []
+    X, cost = _within_limits(prob, X, R[lanes])
+    out = describe(prob, X, R[lanes], cost)
+    return [a for a, f in zip(out, flips) if a.depth_sign(te[f][0].body) == -np.sign(dz[0, f])]
+
+
+def with_alternatives(hyps, alternatives, max_hypotheses):
+    """``hyps[0]`` first, then the best by rank key of the other hypotheses and the alternatives, near-duplicates
+    dropped (as :func:`distinct`)."""
+    if not hyps:
+        return hyps
+    kept = [hyps[0]]
+    for h in sorted(hyps[1:] + list(alternatives), key=lambda h: h.rank_key):
+        if len(kept) >= max_hypotheses:
+            break
+        if not _near_copy(h, kept):
+            kept.append(h)
+    return kept
 
 
 def _rank_keys(prob: Problem, X, R_ref):
