@@ -284,3 +284,21 @@ def test_a_neck_clicked_off_the_model_yields_to_the_joints(monkeypatch):
     hard = [neck_gap(s) for s in seeds]
     assert sum(e > h for e, h in zip(eased, hard)) >= 7
     assert np.median(np.subtract(eased, hard)) > 2.0   # pixels of the 15
+
+
+def test_the_estimate_warns_of_a_forced_sign_it_could_not_hold_and_of_missed_clicks():
+    """api._result_warnings: a forced segment the best pose does not hold is named with the side asked and the side
+    it lies; a best pose far from its clicks says by how much and what to check; a good one says nothing."""
+    from anthropose_addon.estimator import api
+    from anthropose_addon.estimator.formats import parse_observation
+    obs = parse_observation({"landmarks": {"ls": [0, 0], "le": [0, 40], "lw": [0, 80], "rs": [30, 0]},
+                             "depth": {"LLA": "toward"}})
+    good = {"depth": {"LLA": "toward"}, "rms_px": 1.0, "camera": {"scale": 400.0}}
+    assert api._result_warnings(obs, good) == []
+    bad = {"depth": {"LLA": "away"}, "rms_px": 12.5, "camera": {"scale": 400.0}}
+    w = api._result_warnings(obs, bad)
+    assert len(w) == 2
+    assert w[0].startswith("LLA could not be turned toward the camera") and w[0].endswith("it lies away")
+    assert "12.5 px RMS" in w[1] and "swapped left/right" in w[1]
+    flat = {"depth": {}, "rms_px": 1.0, "camera": {"scale": 400.0}}
+    assert api._result_warnings(obs, flat)[0].endswith("nearly parallel to the image")

@@ -289,6 +289,21 @@ def _rescaled_hypothesis(hyp: dict, k: float) -> dict:
     return {**hyp, "camera": {**cam, "scale": cam["scale"] * k, "translation": [v * k for v in cam["translation"]]}}
 
 
+def _result_warnings(obs: Observation, best: dict) -> list[str]:
+    """What the best hypothesis could not do: a forced depth sign it does not hold, clicks it misses by far."""
+    out = []
+    for seg, sign in obs.depth.items():
+        want = "toward" if sign > 0 else "away"
+        if best["depth"].get(seg) != want:
+            out.append(
+                f"{seg} could not be turned {want} the camera while fitting the clicks within the joint limits; "
+                f"it lies {'nearly parallel to the image' if not best['depth'].get(seg) else best['depth'][seg]}")
+    if best["rms_px"] > max(3.0, 0.02 * best["camera"]["scale"]):
+        out.append(f"the best pose misses the clicks by {best['rms_px']:.1f} px RMS: check for swapped left/right "
+                   "landmarks or a mis-clicked site")
+    return out
+
+
 def estimate(observation, **options) -> dict:
     """Estimate segment-length ratios and 3D pose from clicked landmarks.
 
@@ -357,18 +372,7 @@ def estimate(observation, **options) -> dict:
         if not hyps or not all(np.all(np.isfinite(h.sites)) for h in hyps):
             raise AnthroposeError("the solver did not converge to a finite pose; check the landmarks for swapped sides")
         out_h = [_hypothesis_dict(h, r, stats, prob, k) for r, h in enumerate(hyps)]
-    best = out_h[0]
-    for seg, sign in obs.depth.items():
-        want = "toward" if sign > 0 else "away"
-        if best["depth"].get(seg) != want:
-            warnings.append(
-                f"{seg} could not be turned {want} the camera while fitting the clicks within the joint limits; "
-                f"it lies {'nearly parallel to the image' if not best['depth'].get(seg) else best['depth'][seg]}")
-    scale = best["camera"]["scale"]
-    if best["rms_px"] > max(3.0, 0.02 * scale):
-        warnings.append(
-            f"the best pose misses the clicks by {best['rms_px']:.1f} px RMS: check for swapped left/right "
-            "landmarks or a mis-clicked site")
+    warnings += _result_warnings(obs, out_h[0])
     return _check_output({
         "format": ESTIMATE_FORMAT,
         "method": o["method"],
