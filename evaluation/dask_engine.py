@@ -65,9 +65,11 @@ class DaskRun:
                                          dashboard_address=None, silence_logs=50 if quiet else 30)
             self.client = Client(self._cluster)
         h = config_hash(cfg)
-        cfg_f = self.client.scatter(cfg, broadcast=True)
-        # key per (config, trial): a resubmitted trial is the same task, never a second copy
-        self._futures = {self.client.submit(fn or dask_trial, cfg_f, i, key=f"anthropose-trial-{h}-{i}", retries=RETRIES,
+        # The config goes with every task (a few kB), not scattered: scattered data lives on the workers that got
+        # it, and a worker dying before the copies were made took the config of every trial with it (the
+        # retried trials were then cancelled, "already forgotten", on a loaded 2-core machine).
+        # Key per (config, trial): a resubmitted trial is the same task, never a second copy.
+        self._futures = {self.client.submit(fn or dask_trial, cfg, i, key=f"anthropose-trial-{h}-{i}", retries=RETRIES,
                                             pure=False): i for i in ids}
         self.errors: list[str] = []
 
