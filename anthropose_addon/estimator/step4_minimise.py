@@ -373,7 +373,7 @@ def end_alternatives(prob: Problem, h: Hypothesis):
     :data:`TERMINAL_MIN_DEG` out of the image plane refitted to its reflected depth, its joint alone free.  They
     compete for the K with the other hypotheses by :attr:`Hypothesis.rank_key` (:func:`with_alternatives`).
     Pairs of reflections were tried as well (the three best singles two at a time): no more true sign patterns
-    among the K, a little further from the truth at best of K (docs/solver.md, "alternatives").
+    among the K, a little further from the truth at best of K (docs/solver.md, "the K offer the other sign").
 
     Returns
     -------
