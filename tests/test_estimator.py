@@ -243,16 +243,10 @@ def test_a_hand_or_toe_the_clicks_cannot_see_takes_the_side_the_priors_prefer():
 def _end_flips(est):
     """Per hypothesis after the first: the ALTERNATIVE_BODIES whose depth sign is the first's reflected, when
     every other clicked segment out of the image plane in both keeps the first's sign (else None)."""
+    from evaluation import metrics as M
     hyps = est["hypotheses"]
-
-    def signs(h):
-        out = {}
-        for seg in sk.SEGMENTS:
-            a, b = sk.segment_sites(seg.id)
-            if a != b and a in h["sites"] and b in h["sites"]:
-                d = np.subtract(h["sites"][b], h["sites"][a])
-                out[seg.id] = 0 if abs(d[2]) < math.sin(math.radians(5.0)) * np.linalg.norm(d) else np.sign(d[2])
-        return out
+    segs = M.clicked_segments(list(hyps[0]["sites"]))
+    signs = lambda h: M.depth_signs(h["sites"], segs, tol_deg=5.0)      # noqa: E731
     first = signs(hyps[0])
     res = []
     for h in hyps[1:]:

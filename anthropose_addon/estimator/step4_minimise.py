@@ -225,18 +225,19 @@ def distinct(hyps, max_hypotheses, sites=None):
         pool = [k for k, h in enumerate(hyps) if h.rms_px <= fit][:MBR_POOL]
         first = pool[mbr_first([hyps[k] for k in pool], sites)]
         hyps = [hyps[first]] + hyps[:first] + hyps[first + 1:]
+    return _first_distinct(hyps, max_hypotheses)
+
+
+def _first_distinct(hyps, max_hypotheses):
+    """The first ``max_hypotheses`` of ``hyps`` in their order, each dropped that has the pose of one kept before
+    it (every site within 1 % of stature)."""
     kept = []
     for h in hyps:
-        if not _near_copy(h, kept):
+        if not any(np.max(np.abs(h.sites - k.sites)) < 0.01 * sk.model_stature(k.lengths) for k in kept):
             kept.append(h)
         if len(kept) >= max_hypotheses:
             break
     return kept
-
-
-def _near_copy(h: Hypothesis, kept) -> bool:
-    """Whether ``h`` has the pose of one of ``kept`` (every site within 1 % of stature)."""
-    return any(np.max(np.abs(h.sites - k.sites)) < 0.01 * sk.model_stature(k.lengths) for k in kept)
 
 
 #: The first hypothesis is the minimum-Bayes-risk choice among this many best by rank key (1: the best key).
@@ -397,13 +398,8 @@ def with_alternatives(hyps, alternatives, max_hypotheses):
     dropped (as :func:`distinct`)."""
     if not hyps:
         return hyps
-    kept = [hyps[0]]
-    for h in sorted(hyps[1:] + list(alternatives), key=lambda h: h.rank_key):
-        if len(kept) >= max_hypotheses:
-            break
-        if not _near_copy(h, kept):
-            kept.append(h)
-    return kept
+    return _first_distinct(hyps[:1] + sorted(hyps[1:] + list(alternatives), key=lambda h: h.rank_key),
+                           max_hypotheses)
 
 
 def _rank_keys(prob: Problem, X, R_ref):
