@@ -16,7 +16,12 @@ Truth
       upper arm then 0.949 over the 27 subjects, the joint-centre model 0.955; docs/anthropometry.md §8).
       The head and hand bones are templates, not the vertex and the knuckle: :data:`AXIS_SITES`.
     * ``cmu_diverse``: one retargeted dummy skeleton (Reallusion "Motion Dummy Male", centimetres), poses only:
-      its proportions are not a person's, so limb-ratio errors are not scored on it.  Mapping per
+      its proportions are not a person's (hip-to-shoulder height over thigh + shank 0.52 at rest; the CMU
+      subjects' own skeletons 0.56-0.70).  With ``bench.diverse_skeletons = "subjects"`` (the default) each case
+      re-poses the dummy's frame onto a real skeleton, one of the ``cmu_bvh_3dsmax`` clips of the same side of the
+      split drawn per case (:meth:`BenchLibrary.reposed`): every edge of the site tree keeps the dummy's
+      direction and takes the donor's length, so the bench measures people's proportions in these poses and
+      scores their limb ratios.  ``"dummy"`` keeps the dummy's own lengths (not scored for limb ratios).  Mapping per
       mocap/cmu_diverse/PROVENANCE.md; the sternal notch ``sp`` is the midpoint of the two clavicle joints; the
       skeleton has no head-top joint, so the vertex ``vx`` is placed along the head bone's local +y (the rig's
       head axis; within 10 deg of the mean head "up" over the upright frames of 01_01).
@@ -57,7 +62,7 @@ from . import samplers as S
 from .config import REPO, ConfigError, resolve
 
 __all__ = ["SPLIT_FILE", "bench_clips", "SITE_MAPS", "Clip", "BenchLibrary", "thorax_fixed", "click_sets",
-           "groups", "make_case", "run_case", "anchor_estimate", "ANKLE_HEIGHT_FRACTION"]
+           "groups", "make_case", "run_case", "anchor_estimate", "ANKLE_HEIGHT_FRACTION", "SITE_PARENT"]
 
 SPLIT_FILE = REPO / "evaluation" / "data" / "mocap_split.toml"
 #: Metres per BVH unit, per family.
@@ -99,6 +104,14 @@ AXIS_SITES: dict[str, dict[str, tuple[str, str | tuple[str, str]]]] = {
 }
 #: Families whose skeleton is the subject's own (proportions are ground truth).
 OWN_SKELETON = ("cmu_bvh_3dsmax",)
+
+#: The bench's site tree, from the one skeleton: each site's parent (the proximal end of the segment it ends),
+#: the coincident clavicle roots read as ``sp`` and the derived pelvis centre skipped (the hips hang from ``wt``).
+SITE_PARENT: dict[str, str] = {
+    seg.distal: sk.canonical_site(seg.proximal) if seg.proximal != "pv" else "wt"
+    for seg in sk.SEGMENTS if seg.distal != "pv"}
+#: The pelvis' sites below the waist: a re-posed frame takes them as one rigid body (:meth:`BenchLibrary.reposed`).
+PELVIS = ("lh", "rh")
 
 
 def bench_clips(split_file: Path = SPLIT_FILE, side: str = "bench") -> dict[str, list[str]]:
@@ -181,6 +194,12 @@ class Clip:
         self.sites = np.stack([sites[s] for s in self.site_names], axis=1)   # (n_frames, n_sites, 3)
         self.own_skeleton = family in OWN_SKELETON
 
+    def edge_lengths(self) -> dict[str, np.ndarray]:
+        """Per frame, each site's distance from its :data:`SITE_PARENT` (statures): site -> (n_frames,)."""
+        ix = {s: k for k, s in enumerate(self.site_names)}
+        return {s: np.linalg.norm(self.sites[:, ix[s]] - self.sites[:, ix[p]], axis=-1) / self.stature_m
+                for s, p in SITE_PARENT.items() if s in ix and p in ix}
+
     def __len__(self):
         return len(self.frames)
 
@@ -203,6 +222,45 @@ class BenchLibrary:
         pool = [(c, k) for c, clip in enumerate(self.clips) for k in range(len(clip))]
         rng = np.random.default_rng([cfg["seed"], 9])
         self.pool = [pool[j] for j in rng.permutation(len(pool))]
+        # the real skeletons a dummy frame may be re-posed onto: each own-skeleton clip's median edge lengths
+        # and its pelvis (wt -> lh, wt -> rh: one rigid body in the CMU skeletons) in statures
+        self.donors: list[tuple[Clip, dict[str, float], np.ndarray]] = []
+        if cfg["bench"]["diverse_skeletons"] == "subjects":
+            for clip in self.clips:
+                if clip.own_skeleton:
+                    ix = {s: j for j, s in enumerate(clip.site_names)}
+                    pelvis = (clip.sites[0, [ix[s] for s in PELVIS]] - clip.sites[0, ix["wt"]]) / clip.stature_m
+                    self.donors.append((clip, {s: float(np.median(v)) for s, v in clip.edge_lengths().items()},
+                                        pelvis))
+
+    def reposed(self, clip: Clip, k: int, donor: int) -> tuple[np.ndarray, list[str]]:
+        """Frame ``k`` of a dummy ``clip`` on the real skeleton of donor ``donor``, in statures of the donor.
+
+        Each site is placed from its :data:`SITE_PARENT` along the dummy's direction, at the donor's median length
+        times the dummy's length in this frame over its median (a spine that bends shortens as the dummy's
+        does; a rigid bone keeps the donor's length).  The pelvis is the donor's, rigid, turned onto the dummy's
+        (:func:`~anthropose_addon.estimator.camera.kabsch` of its two hip directions): the dummy's waist sits
+        higher above its hips, and its directions would narrow a donor's hips.  Sites the donor has no length
+        for (the eyes) keep the dummy's offset in statures.  Returns (n_sites, 3) positions in
+        ``clip.site_names`` order and the names.
+        """
+        from anthropose_addon.estimator.camera import kabsch
+        _, L, pelvis = self.donors[donor]
+        ix = {s: j for j, s in enumerate(clip.site_names)}
+        own = clip.edge_lengths()
+        D = clip.sites[k] / clip.stature_m
+        W = {"wt": D[ix["wt"]]}
+        R, _ = kabsch(pelvis, D[[ix[s] for s in PELVIS]] - D[ix["wt"]], centre=False)
+        W.update({s: W["wt"] + R @ v for s, v in zip(PELVIS, pelvis)})
+        for s in clip.site_names:   # sk.SITES order: a parent precedes its children
+            if s in W:
+                continue
+            p = SITE_PARENT[s]
+            v = D[ix[s]] - D[ix[p]]
+            if s in L:
+                v = v * (L[s] / np.median(own[s]))
+            W[s] = W[p] + v
+        return np.stack([W[s] for s in clip.site_names]), list(clip.site_names)
 
     def case(self, c: int):
         ci, k = self.pool[c % len(self.pool)]
@@ -241,6 +299,12 @@ def make_case(cfg: dict, i: int, lib: BenchLibrary) -> dict:
     az = rng.uniform(*cc["azimuth_deg"]); el = rng.uniform(*cc["elevation_deg"]); ro = rng.uniform(*cc["roll_deg"])
     R = S.camera_rotation(az, el, ro)
     W = clip.sites[k] / clip.stature_m
+    skeleton, own, stature_m = clip.name, clip.own_skeleton, clip.stature_m
+    if not clip.own_skeleton and lib.donors:   # its own stream: the view and the noise stay those of "dummy"
+        d = int(np.random.default_rng([cfg["seed"], c, 1]).integers(len(lib.donors)))
+        W, _ = lib.reposed(clip, k, d)
+        donor = lib.donors[d][0]
+        skeleton, own, stature_m = donor.name, True, donor.stature_m
     P = (W - W.mean(axis=0)) @ R.T
     truth = dict(zip(clip.site_names, P))
     s = float(cfg["bench"]["person_px"])
@@ -266,7 +330,7 @@ def make_case(cfg: dict, i: int, lib: BenchLibrary) -> dict:
     obs.update(S.said_click_sd(oc, noise_px))
     return {"index": i, "case": c, "group": group_name(cset, marks), "click_set": cset, "marks": marks,
             "noise_px": noise_px, "source": clip.family, "clip": clip.name, "frame": int(clip.frames[k]),
-            "stature_mm": 1000.0 * clip.stature_m, "truth_sites": truth, "own_skeleton": clip.own_skeleton,
+            "skeleton": skeleton, "stature_mm": 1000.0 * stature_m, "truth_sites": truth, "own_skeleton": own,
             "camera": {"scale": s, "translation": [tx, ty], "rotation": R.tolist(),
                        "azimuth_deg": az, "elevation_deg": el, "roll_deg": ro, "distance_statures": D},
             "uv_true": uv_true, "hidden": [], "observation": obs}
@@ -295,7 +359,8 @@ def run_case(cfg: dict, i: int, ctx) -> dict:
                       anchor=lambda m, obs: anchor_estimate(m, obs, t, cfg["population"]))
     return {"trial": i, "case": t["case"], "group": t["group"], "click_set": t["click_set"], "marks": t["marks"],
             "noise_px": t["noise_px"], "source": t["source"],
-            "pose": {"kind": "bench", "clip": f"{t['source']}/{t['clip']}", "frame": t["frame"]},
+            "pose": {"kind": "bench", "clip": f"{t['source']}/{t['clip']}", "frame": t["frame"],
+                     "skeleton": t["skeleton"]},
             "subject": {"kind": t["source"], "index": None, "mahalanobis": None, "stature_mm": t["stature_mm"]},
             "camera": {k: t["camera"][k] for k in ("scale", "azimuth_deg", "elevation_deg", "roll_deg")},
             "n_landmarks": len(t["observation"]["landmarks"]), "hidden": [],

@@ -265,6 +265,9 @@ SCHEMA: dict = {
         # the side of evaluation/data/mocap_split.toml the clips come from: "bench" (held out from every prior,
         # where accuracy is reported) or "prior" (the priors' own clips: tune constants there, not on the bench)
         "split": (str, "bench", _choice("bench", "prior")),
+        # cmu_diverse's dummy frames: re-posed onto a real skeleton of the same split per case ("subjects"), or
+        # on the dummy's own proportions ("dummy"; not a person's: evaluation/bench.py)
+        "diverse_skeletons": (str, "subjects", _choice("subjects", "dummy")),
     },
     "real2d": {
         "datasets": (list, ["lsp", "coco"], _datasets),

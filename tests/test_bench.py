@@ -374,3 +374,36 @@ def test_a_body_the_solver_missed_is_rescued_from_its_joint_centres(shared_dir, 
     monkeypatch.setattr(solver, "RESCUE_RMS_PX", 0.0)
     missed = estimate(obs)["hypotheses"][0]
     assert missed["rms_px"] > 10.0
+
+
+def test_a_dummy_frame_is_reposed_onto_a_real_skeleton(shared_dir):
+    """The dummy's directions, a real subject's lengths; the view and the noise are those of the dummy's case."""
+    from evaluation.bench import SITE_PARENT, BenchLibrary, bench_clips, make_case
+    cfg = load_config(REPO / "render_configs" / "bench.toml")
+    cfg["data_dir"] = str(shared_dir)
+    lib = BenchLibrary(cfg)
+    assert {d[0].name for d in lib.donors} == set(bench_clips()["cmu_bvh_3dsmax"])
+    c = next(c for c in range(200) if not lib.case(c)[0].own_skeleton)
+    clip, k = lib.case(c)
+    t = make_case(cfg, 4 * c, lib)
+    assert t["own_skeleton"] and t["skeleton"] in {d[0].name for d in lib.donors}
+    donor, L, pelvis = next(d for d in lib.donors if d[0].name == t["skeleton"])
+    T = {s: np.asarray(v) for s, v in t["truth_sites"].items()}
+    D = dict(zip(clip.site_names, clip.sites[k]))
+    for s in ("le", "lw", "lk", "la", "rk", "ra"):   # rigid bones: the donor's length, the dummy's direction
+        p = SITE_PARENT[s]
+        assert np.isclose(np.linalg.norm(T[s] - T[p]), L[s], rtol=1e-3)
+        R = np.asarray(t["camera"]["rotation"])
+        u, w = (T[s] - T[p]) / np.linalg.norm(T[s] - T[p]), R @ (D[s] - D[p]) / np.linalg.norm(D[s] - D[p])
+        assert u @ w > 1 - 1e-9
+    assert np.isclose(t["stature_mm"], 1000 * donor.stature_m)
+    # the pelvis is the donor's rigid one: its hip width and waist-to-hip distances
+    assert np.isclose(np.linalg.norm(T["lh"] - T["rh"]), np.linalg.norm(pelvis[0] - pelvis[1]))
+    assert np.allclose([np.linalg.norm(T[s] - T["wt"]) for s in ("lh", "rh")], np.linalg.norm(pelvis, axis=1))
+    # the same case on the dummy's own proportions: the same view and noise, other lengths, not scored
+    cfg2 = {**cfg, "bench": {**cfg["bench"], "diverse_skeletons": "dummy"}}
+    t2 = make_case(cfg2, 4 * c, BenchLibrary(cfg2))
+    assert not t2["own_skeleton"] and t2["camera"]["rotation"] == t["camera"]["rotation"]
+    noise = lambda t: np.array(t["observation"]["landmarks"]["lw"]) - np.array(t["uv_true"]["lw"])
+    assert np.allclose(noise(t), noise(t2))
+    assert not np.isclose(t2["stature_mm"], t["stature_mm"])
