@@ -49,6 +49,7 @@ clicked and which the truth holds within ``parallel.threshold_deg`` of the image
 
 from __future__ import annotations
 
+import functools
 import tomllib
 from pathlib import Path
 
@@ -191,14 +192,16 @@ class Clip:
             v = v / np.linalg.norm(v, axis=-1, keepdims=True)
             sites[site] = sites[start] + A.population_edge_length("ansur2", start, site) * self.stature_m * v
         self.site_names = [s for s in sk.SITES if s in sites]
+        self.index = {s: j for j, s in enumerate(self.site_names)}           # site -> its column of ``sites``
         self.sites = np.stack([sites[s] for s in self.site_names], axis=1)   # (n_frames, n_sites, 3)
         self.own_skeleton = family in OWN_SKELETON
 
-    def edge_lengths(self) -> dict[str, np.ndarray]:
-        """Per frame, each site's distance from its :data:`SITE_PARENT` (statures): site -> (n_frames,)."""
-        ix = {s: k for k, s in enumerate(self.site_names)}
-        return {s: np.linalg.norm(self.sites[:, ix[s]] - self.sites[:, ix[p]], axis=-1) / self.stature_m
-                for s, p in SITE_PARENT.items() if s in ix and p in ix}
+    @functools.cached_property
+    def median_lengths(self) -> dict[str, float]:
+        """Each site's median distance from its :data:`SITE_PARENT` over the sampled frames (statures)."""
+        ix = self.index
+        return {s: float(np.median(np.linalg.norm(self.sites[:, ix[s]] - self.sites[:, ix[p]], axis=-1)
+                                   / self.stature_m)) for s, p in SITE_PARENT.items() if s in ix and p in ix}
 
     def __len__(self):
         return len(self.frames)
@@ -222,18 +225,17 @@ class BenchLibrary:
         pool = [(c, k) for c, clip in enumerate(self.clips) for k in range(len(clip))]
         rng = np.random.default_rng([cfg["seed"], 9])
         self.pool = [pool[j] for j in rng.permutation(len(pool))]
-        # the real skeletons a dummy frame may be re-posed onto: each own-skeleton clip's median edge lengths
-        # and its pelvis (wt -> lh, wt -> rh: one rigid body in the CMU skeletons) in statures
+        # the real skeletons a dummy frame may be re-posed onto: each own-skeleton clip, its median lengths
+        # (Clip.median_lengths) and its pelvis (wt -> lh, wt -> rh: one rigid body in the CMU skeletons) in statures
         self.donors: list[tuple[Clip, dict[str, float], np.ndarray]] = []
         if cfg["bench"]["diverse_skeletons"] == "subjects":
             for clip in self.clips:
                 if clip.own_skeleton:
-                    ix = {s: j for j, s in enumerate(clip.site_names)}
+                    ix = clip.index
                     pelvis = (clip.sites[0, [ix[s] for s in PELVIS]] - clip.sites[0, ix["wt"]]) / clip.stature_m
-                    self.donors.append((clip, {s: float(np.median(v)) for s, v in clip.edge_lengths().items()},
-                                        pelvis))
+                    self.donors.append((clip, clip.median_lengths, pelvis))
 
-    def reposed(self, clip: Clip, k: int, donor: int) -> tuple[np.ndarray, list[str]]:
+    def reposed(self, clip: Clip, k: int, donor: int) -> np.ndarray:
         """Frame ``k`` of a dummy ``clip`` on the real skeleton of donor ``donor``, in statures of the donor.
 
         Each site is placed from its :data:`SITE_PARENT` along the dummy's direction, at the donor's median length
@@ -242,12 +244,11 @@ class BenchLibrary:
         (:func:`~anthropose_addon.estimator.camera.kabsch` of its two hip directions): the dummy's waist sits
         higher above its hips, and its directions would narrow a donor's hips.  Sites the donor has no length
         for (the eyes) keep the dummy's offset in statures.  Returns (n_sites, 3) positions in
-        ``clip.site_names`` order and the names.
+        ``clip.site_names`` order.
         """
         from anthropose_addon.estimator.camera import kabsch
         _, L, pelvis = self.donors[donor]
-        ix = {s: j for j, s in enumerate(clip.site_names)}
-        own = clip.edge_lengths()
+        ix, own = clip.index, clip.median_lengths
         D = clip.sites[k] / clip.stature_m
         W = {"wt": D[ix["wt"]]}
         R, _ = kabsch(pelvis, D[[ix[s] for s in PELVIS]] - D[ix["wt"]], centre=False)
@@ -258,9 +259,9 @@ class BenchLibrary:
             p = SITE_PARENT[s]
             v = D[ix[s]] - D[ix[p]]
             if s in L:
-                v = v * (L[s] / np.median(own[s]))
+                v = v * (L[s] / own[s])
             W[s] = W[p] + v
-        return np.stack([W[s] for s in clip.site_names]), list(clip.site_names)
+        return np.stack([W[s] for s in clip.site_names])
 
     def case(self, c: int):
         ci, k = self.pool[c % len(self.pool)]
@@ -302,7 +303,7 @@ def make_case(cfg: dict, i: int, lib: BenchLibrary) -> dict:
     skeleton, own, stature_m = clip.name, clip.own_skeleton, clip.stature_m
     if not clip.own_skeleton and lib.donors:   # its own stream: the view and the noise stay those of "dummy"
         d = int(np.random.default_rng([cfg["seed"], c, 1]).integers(len(lib.donors)))
-        W, _ = lib.reposed(clip, k, d)
+        W = lib.reposed(clip, k, d)
         donor = lib.donors[d][0]
         skeleton, own, stature_m = donor.name, True, donor.stature_m
     P = (W - W.mean(axis=0)) @ R.T

@@ -76,8 +76,8 @@ NOTE = ("PA-MPJPE clicked = mean 3D error over the clicked sites after the best 
         "lowest-error hypothesis is ranked first. depth spread ratio = std(z)/std(xy) of the estimate's clicked "
         "sites over the truth's. limb-ratio % = mean error of forearm/upper arm, shank/thigh, thigh/upper arm "
         "(left and right lengths averaged) against the truth's joint-centre lengths, on real skeletons only (a "
-        "subject's own, or the one a dummy's pose is re-posed onto); in brackets the population-mean model's on the same cases; marked = the one-side ratios (e.g. "
-        "LLA/LUA) whose two segments are both marked parallel. seg_dir_deg = mean angle between the "
+        "subject's own, or the one a dummy's pose is re-posed onto); in brackets the population-mean model's on "
+        "the same cases; marked = the one-side ratios (e.g. LLA/LUA) whose two segments are both marked parallel. seg_dir_deg = mean angle between the "
         "estimated and true directions of the segments whose two ends are clicked (camera frame). worse than flat "
         "= the share of cases whose top-1 PA-MPJPE clicked exceeds the flat z = 0 answer's.")
 
