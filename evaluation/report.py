@@ -587,8 +587,14 @@ def render_tables(res, rows, ctx, plots, out: Path | None = None, single_file=Fa
                   f"{'given in the observation' if cc.get('give_focal') else 'not given'}")
         side = cfg["bench"].get("split", "bench")
         clips = "bench clips (held out from every prior)" if side == "bench" else "prior clips (the tuning side)"
+        # a run recorded before the re-posing has no such key: its dummy frames kept the dummy's lengths
+        dummy = ("" if "cmu_diverse" not in cfg["bench"]["sources"] else
+                 "; cmu_diverse's poses re-posed onto one cmu_bvh_3dsmax subject's skeleton per case"
+                 if cfg["bench"].get("diverse_skeletons", "dummy") == "subjects" else
+                 "; cmu_diverse on the retargeted dummy's own proportions")
         head = (f"Config `{cfg['name']}` (real-data bench): {len(rows)} trials, truth = the joint centres of the "
-                f"{clips} of {', '.join(cfg['bench']['sources'])} (evaluation/data/mocap_split.toml), {camera}, noise "
+                f"{clips} of {', '.join(cfg['bench']['sources'])} (evaluation/data/mocap_split.toml{dummy}), "
+                f"{camera}, noise "
                 f"{oc['noise_px']} px at {cfg['bench']['person_px']:.0f} px per stature{said}, elevation "
                 f"{cc['elevation_deg']} deg, marks within {cfg['parallel']['threshold_deg']} deg, methods "
                 f"{', '.join(s0)}; {res['elapsed_s']:.0f} s; version {version_text(res['package_version'])}.")

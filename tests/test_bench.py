@@ -252,6 +252,7 @@ def test_tiny_bench_run(shared_dir, tmp_path):
     assert s["taylor_true_signs"]["truth_signs_top1_share"] in (0.0, 1.0)
     md = (tmp_path / "report.md").read_text()
     assert "Real-data metrics, lsp/no marks" in md and "seg_dir_deg" in md and "worse than flat" in md
+    assert "cmu_diverse's poses re-posed onto one cmu_bvh_3dsmax subject's skeleton per case" in md
 
 
 def test_synthetic_poses_from_the_split_and_the_dummy_skeleton(shared_dir):
