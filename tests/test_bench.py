@@ -336,15 +336,13 @@ def test_the_zoomed_bench_is_the_bench_at_four_times_the_pixels(shared_dir):
 
 def test_a_drag_of_nothing_leaves_a_bench_person_where_they_are(shared_dir):
     """Real motion (the bench's first 40 cases): re-solving the cold best's own clicks warm, as the add-on's drag
-    does, moves a site by more than 1 % of stature in a few of them, and one by more than 3 %.  Before the drag's anchor
-    (step4_minimise.DRAG_ANCHOR), about half of them moved more (20 of 40).  Measured with it, the clicks said to be
-    1.5 px: 2 of 40 (1.75 and 1.47 %), the median 0.33 %.  Fitted as clicks of unknown precision
-    (api.DEFAULT_CLICK_SD_PX, a flatter cost) 7 of 40, at most 2.7 % (case 7: its cold solve ends 3.7 px RMS from
-    the clicks, the re-solve goes on to 2.8), the median 0.55 %; with twice the polish's iterations 4 of 40, so
-    the polish's budget stays (speed).  With the dummy's poses re-posed onto the subjects' skeletons
-    (bench.diverse_skeletons), 5 of 40 over 1 % and case 6 (clip 01_14 on subject 45's skeleton, LSP's sites,
-    marks) at 6.9 %: its cold solve stops at its iteration cap at cost 13.1 and the re-solve goes on down to 8.9,
-    turning the head; the bound is 8 % for it."""
+    does, moves a site by more than 1 % of stature in a few of them, none by 3 %.  Before the drag's anchor
+    (step4_minimise.DRAG_ANCHOR), about half of them moved more (20 of 40).  With the dummy's poses re-posed onto
+    the subjects' skeletons (bench.diverse_skeletons), fitted as clicks of unknown precision
+    (api.DEFAULT_CLICK_SD_PX): 5 of 40 over 1 % and case 6 (clip 01_14 on subject 45's skeleton, LSP's sites,
+    marks) at 6.9 %: its first hypothesis stopped at the polish's iteration cap at cost 13.1 and the re-solve went
+    on down to 8.9, turning the head.  The first hypothesis is now fitted on to convergence
+    (step4_minimise.finish): 3 of 40 over 1 %, at most 1.9 % (case 12), case 6 at 1.0 %, the median 0.16 %."""
     from anthropose_addon.estimator import estimate
     from evaluation.bench import make_case
     from evaluation.trial import Context
@@ -356,8 +354,8 @@ def test_a_drag_of_nothing_leaves_a_bench_person_where_they_are(shared_dir):
         best = estimate(obs)["hypotheses"][0]
         h = estimate(obs, warm_start=best)["hypotheses"][0]
         moved.append(max(np.linalg.norm(np.subtract(h["sites"][s], best["sites"][s])) for s in sk.SITES))
-    assert sum(m > 0.01 for m in moved) <= 8 and sum(m > 0.03 for m in moved) <= 1, moved
-    assert max(moved) < 0.08 and np.median(moved) < 0.01, moved
+    assert sum(m > 0.01 for m in moved) <= 6, moved
+    assert max(moved) < 0.03 and np.median(moved) < 0.005, moved
 
 
 def test_a_body_the_solver_missed_is_rescued_from_its_joint_centres(shared_dir, monkeypatch):

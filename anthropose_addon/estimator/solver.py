@@ -59,6 +59,8 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
     if optimise and rescue and RESCUE_RMS_PX and min(h.rms_px for h in hyps) > RESCUE_RMS_PX:
         hyps += _rescue(prob, s0, max_hypotheses, max_candidates, free_lengths, max_iter)
     hyps = s4.distinct(hyps, max_hypotheses, sites=prob.obs)
+    if optimise and hyps:
+        hyps[0] = s4.finish(prob, hyps[0])
     if optimise and END_ALTERNATIVES and hyps:
         hyps = s4.with_alternatives(hyps, s4.end_alternatives(prob, hyps[0]), max_hypotheses)
     return hyps
@@ -122,7 +124,9 @@ def _solve_pinhole(prob: Problem, s0, max_hypotheses, max_candidates, free_lengt
     the scale and lean the body toward the lens (bench at 1.7 statures: 35-55 px RMS on a few percent of the
     cases), while the refit from the orthographic answer lands on the clicks.
     """
-    # twice as many orthographic answers as are returned: under the pinhole camera near-copies merge
+    # twice as many orthographic answers as are returned: under the pinhole camera near-copies merge.  The
+    # refit's first is not finished (s4.finish): on front views with every site clicked that cost 0.1 points
+    # (docs/solver.md, "fitted on to convergence")
     hyps = solve(dataclasses.replace(prob, focal_px=math.inf), s0, max_hypotheses=PINHOLE_POOL * max_hypotheses,
                  max_candidates=max_candidates, free_lengths=free_lengths, max_iter=max_iter)
     return s4.distinct(_refit(prob, hyps, free_lengths, max_iter), max_hypotheses, sites=prob.obs)

@@ -29,7 +29,7 @@ from .problem import Problem, pose
 from .step3_initial_poses import CHAIN_DOFS, Edge, limb_options, make_edges, start_vector
 
 __all__ = ["Hypothesis", "refine", "terminal_signs", "describe", "distinct", "mbr_first", "rebranch", "warm_solve",
-           "warm_vector", "flip_edges", "pose_naturalness", "end_alternatives", "with_alternatives"]
+           "warm_vector", "flip_edges", "pose_naturalness", "end_alternatives", "with_alternatives", "finish"]
 
 #: The rank key's weights (:attr:`Hypothesis.rank_key`), fitted by grid search on captured hypotheses
 #: (render_configs/bench.toml, 100 cases x 4 groups; the MBR temperature with them), checked by 2-fold
@@ -363,6 +363,9 @@ def terminal_signs(prob: Problem, X, R_ref):
 #: Bodies whose other depth sign :func:`end_alternatives` offers with the first hypothesis: the terminal bodies
 #: and the head (its top past the head pivot; the eyes, when clicked, weigh on its refit).
 ALTERNATIVE_BODIES = TERMINAL_BODIES + ("HD",)
+#: A hand's or a foot's reflection fitting the clicks worse than this (RMS, reference pixels) than the hypothesis
+#: it reflects is not offered: a joint limit held it short of its click.
+ALTERNATIVE_FIT_PX = 0.25
 
 
 def end_alternatives(prob: Problem, h: Hypothesis):
@@ -390,7 +393,10 @@ def end_alternatives(prob: Problem, h: Hypothesis):
         return []
     X, cost = _within_limits(prob, X, R[lanes])
     out = describe(prob, X, R[lanes], cost)
-    return [a for a, f in zip(out, flips) if a.depth_sign(te[f][0].body) == -np.sign(dz[0, f])]
+    # a hand or a foot reflected leaves every click where it was, unless a joint limit holds it short (it
+    # would show the other sign pixels off the click): dropped then.  The head's refit moves the eyes.
+    return [a for a, f in zip(out, flips) if a.depth_sign(te[f][0].body) == -np.sign(dz[0, f])
+            and (te[f][0].body not in TERMINAL_BODIES or a.rms_px <= h.rms_px + ALTERNATIVE_FIT_PX)]
 
 
 def with_alternatives(hyps, alternatives, max_hypotheses):
@@ -420,6 +426,32 @@ def _fit_and_polish(prob: Problem, X, R_ref, keep, free_lengths, max_iter):
         X = refine(prob, X, R_ref, free_lengths=True, free_scale=free_scale, max_iter=POLISH_ITER,
                    keep_signs=keep, least_depth=False).x
     return _within_limits(prob, X, R_ref)
+
+
+#: Iterations of the first hypothesis' own final fit (:func:`finish`); 0: none.
+FINISH_ITER = 60
+
+
+def finish(prob: Problem, h: Hypothesis, max_iter=None):
+    """``h`` fitted on to convergence: the polish of :func:`_fit_and_polish` again on this lane alone (signs
+    kept, least depth off), which is what a warm re-solve of unchanged clicks runs.
+
+    The polish runs every lane for :data:`POLISH_ITER` iterations (speed); the first hypothesis often stopped
+    there with its cost still falling (a median 22 % lower 30 iterations on, bench), and moved when the artist
+    re-solved it (a drag of nothing turned bench case 6's head by 6.9 % of stature).  Fitted on, the bench's
+    top-1 with LSP's sites went 3.27 -> 3.06 % (docs/solver.md, "fitted on to convergence").  Kept when its cost
+    is lower.
+    """
+    max_iter = FINISH_ITER if max_iter is None else max_iter
+    if not max_iter or prob.flat_weight <= 0:
+        return h
+    X, R = h.x[None], h.R_ref[None]
+    keep = [e for e in make_edges(prob, h.scale) if e.branch]
+    X = refine(prob, X, R, free_lengths=True, free_scale=POLISH_FREE_SCALE and bool(prob.parallel),
+               max_iter=max_iter, keep_signs=keep, least_depth=False).x
+    X, cost = _within_limits(prob, X, R)
+    out = describe(prob, X, R, cost, [h.plausibility])[0]
+    return out if out.cost <= h.cost else h
 
 
 def rebranch(prob: Problem, h: Hypothesis, max_candidates, max_iter=40, free_lengths=True):
@@ -491,8 +523,9 @@ def warm_solve(prob: Problem, x, R_ref, free_lengths=True, max_iter=30, flip_cha
         X = res.x[[int(np.argmin(res.cost))]]
     # Each clicked pair held to the depth sign it has (a drag does not flip a limb; the flip is done above).
     keep = [e for e in make_edges(prob, float(LAYOUT.scale(X)[0])) if e.branch]
-    if flip_chain_edges:  # a limb moved far: Step 4 as the cold solve runs it
+    if flip_chain_edges:  # a limb moved far: Step 4 as the cold solve runs it, the answer fitted on as its first
         X, cost = _fit_and_polish(prob, X, R, keep, free_lengths, max_iter)
+        return finish(prob, describe(prob, X, R, cost)[0])
     else:
         # A dragged point moves the fit a little: only the cold solve's final fit (least depth off), so that
         # re-solving an unchanged observation stays where the cold solve ended instead of drifting.
