@@ -420,12 +420,16 @@ def _fit_and_polish(prob: Problem, X, R_ref, keep, free_lengths, max_iter):
     X = terminal_signs(prob, refine(prob, X, R_ref, free_lengths=free_lengths, max_iter=max_iter, keep_signs=keep).x,
                        R_ref)
     if POLISH_ITER and prob.flat_weight > 0:
-        # the scale is freed only where marked segments measure it (Proposition 3.1); without marks least
-        # depth's scale is the better guess
-        free_scale = POLISH_FREE_SCALE and bool(prob.parallel)
-        X = refine(prob, X, R_ref, free_lengths=True, free_scale=free_scale, max_iter=POLISH_ITER,
-                   keep_signs=keep, least_depth=False).x
+        X = _polish(prob, X, R_ref, keep, POLISH_ITER)
     return _within_limits(prob, X, R_ref)
+
+
+def _polish(prob: Problem, X, R_ref, keep, max_iter):
+    """The final fit to the clicks: least depth off, every pair of ``keep`` held to its depth sign."""
+    # the scale is freed only where marked segments measure it (Proposition 3.1); without marks least
+    # depth's scale is the better guess
+    return refine(prob, X, R_ref, free_lengths=True, free_scale=POLISH_FREE_SCALE and bool(prob.parallel),
+                  max_iter=max_iter, keep_signs=keep, least_depth=False).x
 
 
 #: Iterations of the first hypothesis' own final fit (:func:`finish`); 0: none.
@@ -433,8 +437,8 @@ FINISH_ITER = 60
 
 
 def finish(prob: Problem, h: Hypothesis, max_iter=None):
-    """``h`` fitted on to convergence: the polish of :func:`_fit_and_polish` again on this lane alone (signs
-    kept, least depth off), which is what a warm re-solve of unchanged clicks runs.
+    """``h`` fitted on to convergence: the polish (:func:`_polish`) again on this lane alone, which is what a warm
+    re-solve of unchanged clicks runs.
 
     The polish runs every lane for :data:`POLISH_ITER` iterations (speed); the first hypothesis often stopped
     there with its cost still falling (a median 22 % lower 30 iterations on, bench), and moved when the artist
@@ -445,10 +449,8 @@ def finish(prob: Problem, h: Hypothesis, max_iter=None):
     max_iter = FINISH_ITER if max_iter is None else max_iter
     if not max_iter or prob.flat_weight <= 0:
         return h
-    X, R = h.x[None], h.R_ref[None]
-    keep = [e for e in make_edges(prob, h.scale) if e.branch]
-    X = refine(prob, X, R, free_lengths=True, free_scale=POLISH_FREE_SCALE and bool(prob.parallel),
-               max_iter=max_iter, keep_signs=keep, least_depth=False).x
+    R = h.R_ref[None]
+    X = _polish(prob, h.x[None], R, [e for e in make_edges(prob, h.scale) if e.branch], max_iter)
     X, cost = _within_limits(prob, X, R)
     out = describe(prob, X, R, cost, [h.plausibility])[0]
     return out if out.cost <= h.cost else h
