@@ -511,8 +511,8 @@ def test_a_drag_of_nothing_leaves_the_rig_where_it_is(twelve_photos):
     most is 1.26 % (seed 21; 0.85 % on seed 20 before the first hypothesis was fitted on to convergence,
     step4_minimise.finish, 0.04 % after): the re-solve's problem is not quite the cold one (its lengths are
     offsets from the warm start's, so its gauge row is centred there instead of on Step 2's), and seed 21's fit
-    goes on from cost 10.7 to 8.9 px^2 in the image, which the anchor, on depth only, allows.  Its RMS may rise by a little (0.105 px on seed 11,
-    SkylakeX OpenBLAS) where the anchor holds depth the clicks pull on."""
+    goes on from cost 10.7 to 8.9 px^2 in the image, which the anchor, on depth only, allows.  Its RMS may rise
+    by a little (0.105 px on seed 11, SkylakeX OpenBLAS) where the anchor holds depth the clicks pull on."""
     for seed, obs, best in twelve_photos:
         h = estimate(obs, warm_start=best)["hypotheses"][0]
         assert _moved(h, best) < 0.015, seed

@@ -452,8 +452,7 @@ def finish(prob: Problem, h: Hypothesis, max_iter=None):
     R = h.R_ref[None]
     X = _polish(prob, h.x[None], R, [e for e in make_edges(prob, h.scale) if e.branch], max_iter)
     X, cost = _within_limits(prob, X, R)
-    out = describe(prob, X, R, cost, [h.plausibility])[0]
-    return out if out.cost <= h.cost else h
+    return describe(prob, X, R, cost, [h.plausibility])[0] if cost[0] <= h.cost else h
 
 
 def rebranch(prob: Problem, h: Hypothesis, max_candidates, max_iter=40, free_lengths=True):
