@@ -483,10 +483,12 @@ def flip_case():
 
 
 def _warm_only(monkeypatch):
-    """The cold search fails the test: the result must come from the warm re-solve (solver.warm_solve)."""
+    """The cold search fails the test: the result must come from the warm re-solve (solver.warm_solve), also where
+    a flip that misses the clicks by more than solver.RESCUE_RMS_PX would search from scratch (0: never)."""
     def cold(*a, **k):
         raise AssertionError("the warm re-solve fell back to the cold search")
     monkeypatch.setattr(so, "solve", cold)
+    monkeypatch.setattr(so, "RESCUE_RMS_PX", 0)
 
 
 def _moved(a, b, sites=None):
@@ -523,9 +525,10 @@ def test_a_drag_of_nothing_leaves_the_rig_where_it_is(twelve_photos):
 def test_a_drag_of_nothing_after_a_flip_leaves_the_rig_where_it_is(twelve_photos):
     """A flip's answer is fitted on to convergence as a cold solve's first is (step4_minimise.finish): re-solving
     it warm with nothing moved keeps it where it is.  Measured over the forearm and left-thigh flips of the 12
-    photos that the warm re-solve honours (24): median 0.16 % of stature, 4 over 1 % (seed 16's right forearm
-    7.5 %: its flipped fit ends at cost 242 and the re-solve goes on to 77).  Before, the flip's last fit stopped at
-    the polish's budget: median 0.64 %, 5 over 1 %."""
+    photos that the warm re-solve honours (24): median 0.12 % of stature, 2 over 1 % (at most 1.4 %).  Before, the
+    flip's last fit stopped at the polish's budget: median 0.64 %, 5 over 1 %; and before a flip that misses the
+    clicks was searched for from scratch, seed 16's right forearm moved 7.5 % (its flipped fit ended at cost 242 and
+    the re-solve went on to 77)."""
     moved = []
     for seed, obs, best in twelve_photos:
         for seg in ("LLA", "RLA", "LUL"):
@@ -538,6 +541,20 @@ def test_a_drag_of_nothing_after_a_flip_leaves_the_rig_where_it_is(twelve_photos
             moved.append(_moved(estimate(fobs, warm_start=f)["hypotheses"][0], f))
     assert len(moved) >= 16, moved
     assert np.median(moved) < 0.004 and sum(m > 0.01 for m in moved) <= 5, moved
+
+
+def test_a_flip_the_warm_re_solve_cannot_fit_is_searched_for_from_scratch():
+    """Seed 16's right forearm flipped: re-fitted from the pose before, it reached its forced sign 9.0 px RMS from the
+    clicks (cost 242), where a search from scratch with the sign forced fits them at 1.4 px (cost 17.5).  A flip
+    that ends further than solver.RESCUE_RMS_PX from the clicks now runs that search and keeps the better fit."""
+    from anthropose_addon.estimator import solver
+    obs, *_ = synthetic(16)
+    best = estimate(obs)["hypotheses"][0]
+    fobs = dict(obs, depth={"RLA": _flipped(best, "RLA")})
+    flip = estimate(fobs, warm_start=best)["hypotheses"][0]
+    cold = estimate(fobs)["hypotheses"][0]
+    assert flip["depth"]["RLA"] == fobs["depth"]["RLA"]
+    assert flip["rms_px"] < solver.RESCUE_RMS_PX and flip["cost"] <= cold["cost"] + 1e-9, (flip["rms_px"], cold["rms_px"])
 
 
 def test_a_dragged_wrist_follows_the_mouse(twelve_photos):

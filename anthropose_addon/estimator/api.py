@@ -240,17 +240,24 @@ def _solve(prob, obs, o, s0, k=1.0):
         x, R = s4.warm_vector(prob, _rescaled_hypothesis(warm, k))
         anchor = None if o["anchor"] is None else s4.warm_vector(prob, _rescaled_hypothesis(o["anchor"], k))
         held = "anchor" if o["anchor"] is not None else "warm_start"      # the pose whose clicks a drag moved
-        h = so.warm_solve(prob, x, R, max_iter=o["warm_iter"],
-                          flip_chain_edges=s4.flip_edges(prob, x, R, tuple(obs.depth)), anchor=anchor,
+        flips = s4.flip_edges(prob, x, R, tuple(obs.depth))
+        h = so.warm_solve(prob, x, R, max_iter=o["warm_iter"], flip_chain_edges=flips, anchor=anchor,
                           moved=_moved_sites(obs, held, o[held]))
-        if all(h.depth_sign(seg) == sign for seg, sign in obs.depth.items()):
+        holds = all(h.depth_sign(seg) == sign for seg, sign in obs.depth.items())
+        if holds and not (flips and so.RESCUE_RMS_PX and h.rms_px > so.RESCUE_RMS_PX):
             return [h]
-        # The mirrored limb was out of reach from the previous pose: search again from scratch with the
-        # forced signs (slower, but the flip the artist asked for is found whenever the limits allow it).
+        # The mirrored limb was out of reach from the previous pose (its forced sign is not held, or the
+        # flipped fit misses the clicks: a forearm at 9 px RMS that a search from scratch fits at 1.4): search
+        # again from scratch with the forced signs, and keep the better fit (slower, but the flip the artist
+        # asked for is found whenever the limits allow it).  The length prior is absolute, so the costs compare.
         prob = dataclasses.replace(prob, lengths0=prob_lengths0)
     pol = policy(o["method"])
-    return so.solve(prob, s0, max_hypotheses=o["max_hypotheses"], max_candidates=o["max_candidates"],
+    hyps = so.solve(prob, s0, max_hypotheses=o["max_hypotheses"], max_candidates=o["max_candidates"],
                     optimise=pol.optimise, free_lengths=pol.optimise, max_iter=o["max_iter"])
+    if warm is not None and holds and not (
+            hyps and hyps[0].cost < h.cost and all(hyps[0].depth_sign(seg) == sign for seg, sign in obs.depth.items())):
+        return [h]
+    return hyps
 
 
 #: A click this far (photo pixels) from where a hypothesis had it has moved (a drag).

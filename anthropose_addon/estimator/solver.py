@@ -24,7 +24,8 @@ __all__ = ["Problem", "Hypothesis", "solve", "warm_solve", "initial_scale"]
 
 #: A best answer further than this from the clicks (RMS, pixels at the reference resolution; 1.5 px of click
 #: noise gives ~1.3) did not fit them: Steps 3-4 run again on the clicks of :data:`RESCUE_SITES` alone, and their
-#: answers, refitted to every click, join the list (:func:`_rescue`).  0: never.
+#: answers, refitted to every click, join the list (:func:`_rescue`).  A warm flip this far from the clicks searches
+#: again from scratch (``api._solve``).  0: never.
 RESCUE_RMS_PX = 4.0
 #: The clicks a rescue starts from: the LSP/MPII set (the limbs' joint centres, the neck base and the head top),
 #: which the real-data bench never saw the solver fail on (top-1 over 5 px RMS in 0 of 200 cases, against 13 of
