@@ -197,6 +197,20 @@ def test_every_hypothesis_reads_back_under_the_problem_it_answers():
             assert np.allclose(L[0], h.lengths) and np.allclose(P[0], h.sites)
 
 
+def test_an_alternative_that_misses_the_clicks_is_not_offered(monkeypatch):
+    """Seed 5's list held two alternatives 17 px RMS off the clicks, where the first fits at 0.8 px: an artist
+    browsing them sees the rig off the photo.  Every hypothesis offered now fits within
+    step4_minimise.ALTERNATIVE_MISS_PX of the best-fitting one (on the bench such alternatives were never the
+    nearest the truth nor the only ones with its depth signs: docs/solver.md)."""
+    obs, *_ = synthetic(5)
+    rms = [h["rms_px"] for h in estimate(obs)["hypotheses"]]
+    assert max(rms) <= min(rms) + s4.ALTERNATIVE_MISS_PX, rms
+    monkeypatch.setattr(s4, "ALTERNATIVE_MISS_PX", math.inf)
+    every = [h["rms_px"] for h in estimate(obs)["hypotheses"]]
+    dropped = sorted(every)[len(rms):]
+    assert len(every) > len(rms) and min(dropped) > min(every) + 3.0, (rms, every)
+
+
 def test_a_hand_or_toe_the_clicks_cannot_see_takes_the_side_the_priors_prefer():
     """One clicked site past a joint (the knuckles past the wrist, the toe past the ankle) reflects about the
     image plane through that joint with the same image, and the fit keeps whichever side it starts on.

@@ -323,7 +323,9 @@ def estimate(observation, **options) -> dict:
     method : {"paper", "unconstrained", "taylor"}
         The pipeline, or one of the baselines (see :data:`METHODS`).
     max_hypotheses : int
-        How many distinct solutions to return (default 8), best first.
+        How many distinct solutions to return at most (default 8), best first;
+        fewer when the others miss the clicks by far
+        (:func:`.step4_minimise.fitting`).
     warm_start : dict, optional
         A hypothesis of a previous estimate of (nearly) the same
         observation: skips Step 3 and refines from it (a dragged point, or

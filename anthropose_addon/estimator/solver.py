@@ -38,7 +38,7 @@ END_ALTERNATIVES = True
 
 
 def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True, free_lengths=True,
-          max_iter=60, rescue=True):
+          max_iter=60, rescue=True, prune=True):
     """Steps 3-4 for one problem: hypotheses, best first (:attr:`.step4_minimise.Hypothesis.rank_key`).
 
     Parameters
@@ -50,9 +50,13 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
     rescue : bool
         When no hypothesis lands within :data:`RESCUE_RMS_PX` of the clicks, start again from the
         :data:`RESCUE_SITES` clicks (:func:`_rescue`; the rescue's own solve passes False).
+    prune : bool
+        Drop the alternatives that miss the clicks by far (:func:`.step4_minimise.fitting`; False where the
+        hypotheses are refitted to other clicks or another camera).
     """
     if optimise and math.isfinite(prob.focal_px):
-        return _solve_pinhole(prob, s0, max_hypotheses, max_candidates, free_lengths, max_iter)
+        hyps = _solve_pinhole(prob, s0, max_hypotheses, max_candidates, free_lengths, max_iter)
+        return s4.fitting(hyps) if prune else hyps
     hyps = _steps_3_4(prob, s0, max(max_candidates, max_hypotheses), optimise, free_lengths, max_iter)
     if optimise and s4.REBRANCH_CANDIDATES:
         hyps += s4.rebranch(prob, min(hyps, key=lambda h: h.rank_key), s4.REBRANCH_CANDIDATES, max_iter=max_iter,
@@ -64,7 +68,7 @@ def solve(prob: Problem, s0, max_hypotheses=8, max_candidates=12, optimise=True,
         hyps[0] = s4.finish(prob, hyps[0])
     if optimise and END_ALTERNATIVES and hyps:
         hyps = s4.with_alternatives(hyps, s4.end_alternatives(prob, hyps[0]), max_hypotheses)
-    return hyps
+    return s4.fitting(hyps) if optimise and prune else hyps
 
 
 def _steps_3_4(prob: Problem, s0, max_candidates, optimise, free_lengths, max_iter, step3_prob=None):
@@ -98,7 +102,7 @@ def _rescue(prob: Problem, s0, max_hypotheses, max_candidates, free_lengths, max
     keep = [k for k, s in enumerate(prob.sites) if s in RESCUE_SITES]
     if 3 <= len(keep) < len(prob.sites):
         sub = solve(prob.subset(keep), s0, max_hypotheses=max_hypotheses, max_candidates=max_candidates,
-                    free_lengths=free_lengths, max_iter=max_iter, rescue=False)
+                    free_lengths=free_lengths, max_iter=max_iter, rescue=False, prune=False)
         out += _refit(prob, sub, free_lengths, max_iter)
     return out
 
@@ -129,5 +133,5 @@ def _solve_pinhole(prob: Problem, s0, max_hypotheses, max_candidates, free_lengt
     # refit's first is not finished (s4.finish): on front views with every site clicked that cost 0.1 points
     # (docs/solver.md, "fitted on to convergence")
     hyps = solve(dataclasses.replace(prob, focal_px=math.inf), s0, max_hypotheses=PINHOLE_POOL * max_hypotheses,
-                 max_candidates=max_candidates, free_lengths=free_lengths, max_iter=max_iter)
+                 max_candidates=max_candidates, free_lengths=free_lengths, max_iter=max_iter, prune=False)
     return s4.distinct(_refit(prob, hyps, free_lengths, max_iter), max_hypotheses, sites=prob.obs)

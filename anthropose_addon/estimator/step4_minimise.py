@@ -408,6 +408,22 @@ def with_alternatives(hyps, alternatives, max_hypotheses):
                            max_hypotheses)
 
 
+#: An alternative further than this (RMS, reference pixels) from the clicks than the best-fitting hypothesis is
+#: not offered (:func:`fitting`): the artist would see it off the photo.  On the bench such alternatives were
+#: never the nearest the truth, nor the only ones with its depth-sign pattern.
+ALTERNATIVE_MISS_PX = 3.0
+
+
+def fitting(hyps):
+    """``hyps`` (best first) without the alternatives that miss the clicks by more than
+    :data:`ALTERNATIVE_MISS_PX` beyond the best-fitting of them; the first always stays (it lies within
+    :data:`FIT_GATE_PX` of the best fit)."""
+    if len(hyps) < 2:
+        return hyps
+    worst = min(h.rms_px for h in hyps) + ALTERNATIVE_MISS_PX
+    return hyps[:1] + [h for h in hyps[1:] if h.rms_px <= worst]
+
+
 def _rank_keys(prob: Problem, X, R_ref):
     """:attr:`Hypothesis.rank_key` of each lane, its angles clipped onto the limits."""
     X, cost = _within_limits(prob, X, R_ref)
