@@ -278,3 +278,32 @@ def test_flip_keeps_previous_flip_and_matches_api(estimated, ext):
     for g, (e, w) in {"LLA": ("le", "lw"), "RLA": ("re", "rw")}.items():
         toward = pos[w][1] < pos[e][1]
         assert toward == (want[g] == "toward"), g
+
+
+def test_a_flip_the_pose_cannot_reach_searches_from_scratch(ext, tmp_path, monkeypatch):
+    """Synthetic seed 16 (tests/test_estimator.py's generator; its 22 clicks in data/): its right forearm flipped
+    from the pose on the rig reaches the forced sign 9 px RMS from the clicks; the search from scratch with the
+    sign forced fits them at 1.4 px, and the operator gives the API's answer."""
+    addon = ext
+    import bpy
+    from pathlib import Path
+    state = sub(addon, "blender.state")
+    estimate = __import__(f"{addon.__name__}.estimator.api", fromlist=["estimate"]).estimate
+    obs = json.loads((Path(__file__).parent / "data" / "flip_out_of_reach.json").read_text())
+    write_png(tmp_path / "p.png", obs["image"]["width"], obs["image"]["height"])
+    assert bpy.ops.anthropose.load_photo(filepath=str(tmp_path / "p.png")) == {"FINISHED"}
+    (tmp_path / "o.json").write_text(json.dumps(obs))
+    assert bpy.ops.anthropose.import_landmarks(filepath=str(tmp_path / "o.json")) == {"FINISHED"}
+    assert bpy.ops.anthropose.estimate() == {"FINISHED"}
+    s = bpy.context.scene.anthropose
+    h0 = state.current_hypothesis(s)
+    want = "away" if h0["depth"]["RLA"] == "toward" else "toward"
+    assert bpy.ops.anthropose.flip_segment(segment="RLA") == {"FINISHED"}
+    h1 = state.current_hypothesis(s)
+    assert h1["depth"]["RLA"] == want and h1["rms_px"] < 2.0, h1["rms_px"]
+    direct = estimate(state.observation_from_settings(s), warm_start=h0, max_hypotheses=8)["hypotheses"][0]
+    assert np.allclose(np.array(list(h1["sites"].values())), np.array(list(direct["sites"].values())), atol=1e-9)
+    # without the search (the warm re-solve alone) the same flip misses the clicks by far
+    monkeypatch.setattr(sub(addon, "estimator.solver"), "RESCUE_RMS_PX", 0)
+    warm = estimate(state.observation_from_settings(s), warm_start=h0, max_hypotheses=8)["hypotheses"][0]
+    assert warm["depth"]["RLA"] == want and warm["rms_px"] > 4.0, warm["rms_px"]
