@@ -280,14 +280,18 @@ def test_flip_keeps_previous_flip_and_matches_api(estimated, ext):
         assert toward == (want[g] == "toward"), g
 
 
-def test_a_flip_the_pose_cannot_reach_searches_from_scratch(ext, tmp_path, monkeypatch):
-    """Synthetic seed 16 (tests/test_estimator.py's generator; its 22 clicks in data/): its right forearm flipped
-    from the pose on the rig reaches the forced sign 9 px RMS from the clicks; the search from scratch with the
-    sign forced fits them at 1.4 px, and the operator gives the API's answer."""
+def test_a_flip_that_misses_the_clicks_searches_from_scratch(ext, tmp_path, monkeypatch):
+    """Synthetic seed 16 (tests/test_estimator.py's generator; its 22 clicks in data/), its right forearm flipped.
+    With the numpy of Python 3.11 the flip from the pose on the rig ends 9 px RMS from the clicks and the search
+    from scratch with the sign forced fits them at 1.4 px (the numpy tier's test).  The fit's path depends on the
+    last bits of the arithmetic (bpy 5.1's numpy: the warm flip ends 3.0 px off, under solver.RESCUE_RMS_PX), so
+    here the threshold is 2 px, which every tier's warm flip misses: the operator must keep the cheaper of the
+    warm answer and the search's, as the API does."""
     addon = ext
     import bpy
     from pathlib import Path
     state = sub(addon, "blender.state")
+    solver = sub(addon, "estimator.solver")
     estimate = __import__(f"{addon.__name__}.estimator.api", fromlist=["estimate"]).estimate
     obs = json.loads((Path(__file__).parent / "data" / "flip_out_of_reach.json").read_text())
     write_png(tmp_path / "p.png", obs["image"]["width"], obs["image"]["height"])
@@ -298,12 +302,18 @@ def test_a_flip_the_pose_cannot_reach_searches_from_scratch(ext, tmp_path, monke
     s = bpy.context.scene.anthropose
     h0 = state.current_hypothesis(s)
     want = "away" if h0["depth"]["RLA"] == "toward" else "toward"
+    forced = state.observation_from_settings(s)
+    forced.setdefault("depth", {})["RLA"] = want
+    monkeypatch.setattr(solver, "RESCUE_RMS_PX", 0)                      # the warm re-solve alone
+    warm = estimate(forced, warm_start=h0, max_hypotheses=8)["hypotheses"][0]
+    cold = estimate(forced, max_hypotheses=8)["hypotheses"][0]           # the search from scratch
+    assert warm["depth"]["RLA"] == want and cold["depth"]["RLA"] == want
+    monkeypatch.setattr(solver, "RESCUE_RMS_PX", 2.0)
+    assert warm["rms_px"] > solver.RESCUE_RMS_PX, warm["rms_px"]
     assert bpy.ops.anthropose.flip_segment(segment="RLA") == {"FINISHED"}
     h1 = state.current_hypothesis(s)
-    assert h1["depth"]["RLA"] == want and h1["rms_px"] < 2.0, h1["rms_px"]
+    better = cold if cold["cost"] < warm["cost"] else warm
+    sites = lambda h: np.array(list(h["sites"].values()))
+    assert h1["depth"]["RLA"] == want and np.allclose(sites(h1), sites(better), atol=1e-9), (h1["rms_px"], warm["rms_px"], cold["rms_px"])
     direct = estimate(state.observation_from_settings(s), warm_start=h0, max_hypotheses=8)["hypotheses"][0]
-    assert np.allclose(np.array(list(h1["sites"].values())), np.array(list(direct["sites"].values())), atol=1e-9)
-    # without the search (the warm re-solve alone) the same flip misses the clicks by far
-    monkeypatch.setattr(sub(addon, "estimator.solver"), "RESCUE_RMS_PX", 0)
-    warm = estimate(state.observation_from_settings(s), warm_start=h0, max_hypotheses=8)["hypotheses"][0]
-    assert warm["depth"]["RLA"] == want and warm["rms_px"] > 4.0, warm["rms_px"]
+    assert np.allclose(sites(h1), sites(direct), atol=1e-9)
