@@ -243,7 +243,7 @@ def _solve(prob, obs, o, s0, k=1.0):
         flips = s4.flip_edges(prob, x, R, tuple(obs.depth))
         h = so.warm_solve(prob, x, R, max_iter=o["warm_iter"], flip_chain_edges=flips, anchor=anchor,
                           moved=_moved_sites(obs, held, o[held]))
-        holds = all(h.depth_sign(seg) == sign for seg, sign in obs.depth.items())
+        holds = _holds_forced(h, obs)
         if holds and not (flips and so.RESCUE_RMS_PX and h.rms_px > so.RESCUE_RMS_PX):
             return [h]
         # The mirrored limb was out of reach from the previous pose (its forced sign is not held, or the
@@ -254,10 +254,14 @@ def _solve(prob, obs, o, s0, k=1.0):
     pol = policy(o["method"])
     hyps = so.solve(prob, s0, max_hypotheses=o["max_hypotheses"], max_candidates=o["max_candidates"],
                     optimise=pol.optimise, free_lengths=pol.optimise, max_iter=o["max_iter"])
-    if warm is not None and holds and not (
-            hyps and hyps[0].cost < h.cost and all(hyps[0].depth_sign(seg) == sign for seg, sign in obs.depth.items())):
+    if warm is not None and holds and not (hyps and hyps[0].cost < h.cost and _holds_forced(hyps[0], obs)):
         return [h]
     return hyps
+
+
+def _holds_forced(h, obs: Observation) -> bool:
+    """Whether hypothesis ``h`` lies as every segment the observation forces (its ``depth``) is forced."""
+    return all(h.depth_sign(seg) == sign for seg, sign in obs.depth.items())
 
 
 #: A click this far (photo pixels) from where a hypothesis had it has moved (a drag).

@@ -416,8 +416,8 @@ ALTERNATIVE_MISS_PX = 3.0
 
 def fitting(hyps):
     """``hyps`` (best first) without the alternatives that miss the clicks by more than
-    :data:`ALTERNATIVE_MISS_PX` beyond the best-fitting of them; the first always stays (it lies within
-    :data:`FIT_GATE_PX` of the best fit)."""
+    :data:`ALTERNATIVE_MISS_PX` beyond the best-fitting of them; the first always stays (the ranking chose it
+    among those within :data:`FIT_GATE_PX` of the best fit then)."""
     if len(hyps) < 2:
         return hyps
     worst = min(h.rms_px for h in hyps) + ALTERNATIVE_MISS_PX

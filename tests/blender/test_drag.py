@@ -314,6 +314,7 @@ def test_a_flip_that_misses_the_clicks_searches_from_scratch(ext, tmp_path, monk
     h1 = state.current_hypothesis(s)
     better = cold if cold["cost"] < warm["cost"] else warm
     sites = lambda h: np.array(list(h["sites"].values()))
-    assert h1["depth"]["RLA"] == want and np.allclose(sites(h1), sites(better), atol=1e-9), (h1["rms_px"], warm["rms_px"], cold["rms_px"])
+    assert h1["depth"]["RLA"] == want and np.allclose(sites(h1), sites(better), atol=1e-9), (
+        h1["rms_px"], warm["rms_px"], cold["rms_px"])
     direct = estimate(state.observation_from_settings(s), warm_start=h0, max_hypotheses=8)["hypotheses"][0]
     assert np.allclose(sites(h1), sites(direct), atol=1e-9)
